@@ -1,0 +1,55 @@
+# The TCU study. `make paper` regenerates every data set, model, figure and table; `make test` checks it.
+# Both build the environment (.venv, from environment.lock) first when it is missing or older than the lock.
+SHELL := /bin/bash
+.SHELLFLAGS := -eu -o pipefail -c
+.DEFAULT_GOAL := help
+
+PYTHON ?= python3
+VENV   := .venv
+BIN    := $(VENV)/bin
+STAMP  := $(VENV)/.installed
+# pip on this machine image lists extra local indexes that print a warning per package; hide only those lines.
+QUIET  := grep -v "is ignored: it is neither a file nor a directory" || true
+# Single-threaded BLAS/torch: reductions run in a fixed order, so results are byte-reproducible.
+export OMP_NUM_THREADS := 1
+export OPENBLAS_NUM_THREADS := 1
+export MKL_NUM_THREADS := 1
+export MPLBACKEND := Agg
+export PYTHONHASHSEED := 0
+
+.PHONY: help env lock paper test lab clean
+
+help: ## List the targets
+	@echo "TCU study: learning-based MPC of a temperature control unit"
+	@grep -E '^[a-z]+:.*## ' $(MAKEFILE_LIST) | awk 'BEGIN {FS = ":.*## "}; {printf "  make %-7s %s\n", $$1, $$2}'
+
+env: $(STAMP) ## Build .venv from environment.lock (only from it, hashes checked)
+
+$(STAMP): environment.lock pyproject.toml
+	@echo "==> building $(VENV) from environment.lock"
+	@start=$$(date +%s); \
+	rm -rf $(VENV); \
+	$(PYTHON) -m venv $(VENV); \
+	$(BIN)/pip install --quiet --require-hashes -r environment.lock 2>&1 | { $(QUIET); }; \
+	$(BIN)/pip install --quiet --no-deps --no-build-isolation -e . 2>&1 | { $(QUIET); }; \
+	touch $(STAMP); \
+	echo "==> environment ready in $$(( $$(date +%s) - start )) s"
+
+lock: ## Re-resolve requirements.in into environment.lock (with hashes)
+	@test -x build/lock-env/bin/uv || { $(PYTHON) -m venv build/lock-env && build/lock-env/bin/pip install --quiet uv 2>&1 | { $(QUIET); }; }
+	build/lock-env/bin/uv pip compile --quiet --python-version 3.11.7 --generate-hashes \
+	  $$(test -d /opt/wheels && echo --find-links /opt/wheels) requirements.in -o environment.lock
+	@echo "==> environment.lock updated; run 'make env'"
+
+paper: env ## Run the whole study: notebooks 01.. in order into build/, outputs to data/ models/ figures/ results/
+	$(BIN)/python -m tcu_lib.pipeline
+
+test: env ## Run the tests, including every notebook in quick mode (outputs to a temporary folder)
+	$(BIN)/python -m pytest -n 2 --dist loadgroup
+
+lab: env ## Start JupyterLab on 127.0.0.1:8888
+	$(BIN)/jupyter lab --no-browser --ip 127.0.0.1 --port 8888 $$( [ "$$(id -u)" = 0 ] && echo --allow-root )
+
+clean: ## Remove build products and caches (keeps .venv and the committed outputs)
+	rm -rf build .pytest_cache .ruff_cache .hypothesis
+	find . -name __pycache__ -type d -prune -not -path "./$(VENV)/*" -exec rm -rf {} +

@@ -1,0 +1,81 @@
+"""Atomic file output and content hashes.
+
+Every file the study writes goes through :func:`atomic_write`: the content is written to a temporary file in
+the destination folder and renamed over the target only when complete, so an interrupted run never leaves a
+truncated file that a later notebook would read silently.
+"""
+
+from __future__ import annotations
+
+import contextlib
+import hashlib
+import json
+import os
+import tempfile
+from collections.abc import Iterator
+from pathlib import Path
+from typing import Any
+
+import pandas as pd
+
+
+@contextlib.contextmanager
+def atomic_write(path: str | Path, mode: str = "w") -> Iterator[Any]:
+    """Open a temporary file next to ``path`` and rename it over ``path`` on success.
+
+    Parameters
+    ----------
+    path : str or Path
+        Destination file. Its folder is created if missing.
+    mode : {"w", "wb"}
+        Text or binary mode.
+
+    Yields
+    ------
+    file object
+        The open temporary file. On an exception the temporary file is removed and ``path`` is untouched.
+    """
+    if mode not in ("w", "wb"):
+        raise ValueError(f"atomic_write: mode must be 'w' or 'wb', got {mode!r}")
+    path = Path(path)
+    path.parent.mkdir(parents=True, exist_ok=True)
+    fd, tmp = tempfile.mkstemp(prefix=f".{path.name}.", suffix=".tmp", dir=path.parent)
+    try:
+        kwargs = {"encoding": "utf-8", "newline": ""} if mode == "w" else {}
+        with os.fdopen(fd, mode, **kwargs) as f:
+            yield f
+            f.flush()
+            os.fsync(f.fileno())
+        os.replace(tmp, path)
+    except BaseException:
+        with contextlib.suppress(FileNotFoundError):
+            os.unlink(tmp)
+        raise
+
+
+def write_text(path: str | Path, text: str) -> Path:
+    """Write ``text`` to ``path`` atomically and return the path."""
+    with atomic_write(path) as f:
+        f.write(text)
+    return Path(path)
+
+
+def write_json(path: str | Path, obj: Any) -> Path:
+    """Write ``obj`` as indented, key-sorted JSON (byte-stable for equal content), atomically."""
+    return write_text(path, json.dumps(obj, indent=2, sort_keys=True, allow_nan=False) + "\n")
+
+
+def write_csv(path: str | Path, df: pd.DataFrame, float_format: str = "%.10g") -> Path:
+    """Write a DataFrame as CSV (no index, fixed float format, ``\\n`` line ends), atomically."""
+    with atomic_write(path) as f:
+        df.to_csv(f, index=False, float_format=float_format, lineterminator="\n")
+    return Path(path)
+
+
+def sha256_file(path: str | Path) -> str:
+    """Hex SHA-256 of a file's bytes."""
+    h = hashlib.sha256()
+    with open(path, "rb") as f:
+        for chunk in iter(lambda: f.read(1 << 20), b""):
+            h.update(chunk)
+    return h.hexdigest()

@@ -1,0 +1,80 @@
+"""House style and byte-reproducible figure output.
+
+:func:`savefig` writes PNG and PDF (and PGF when a TeX installation is found) with fixed metadata: no
+creation dates and no software version strings, so re-running a notebook rewrites identical bytes and
+``git diff`` shows only real changes.
+"""
+
+from __future__ import annotations
+
+import io as _io
+import shutil
+from pathlib import Path
+
+
+
+import matplotlib.pyplot as plt
+
+from . import io
+
+#: Colours for the three controllers, used by every figure of the study.
+COLORS = {"PI": "#1b9e77", "Linear MPC": "#d95f02", "NN-MPC": "#7570b3", "reference": "#444444"}
+
+STYLE = {
+    "figure.figsize": (7.0, 3.6),
+    "figure.dpi": 100,
+    "savefig.dpi": 150,
+    "axes.grid": True,
+    "grid.alpha": 0.3,
+    "axes.spines.top": False,
+    "axes.spines.right": False,
+    "font.size": 9,
+    "legend.fontsize": 8,
+    "svg.hashsalt": "tcu-study",
+    "pdf.compression": 6,
+}
+
+
+def use_style() -> None:
+    """Apply the study's matplotlib style."""
+    plt.rcParams.update(STYLE)
+
+
+def has_tex() -> bool:
+    """True when a TeX engine for PGF output is on the PATH."""
+    return any(shutil.which(x) for x in ("xelatex", "lualatex", "pdflatex"))
+
+
+def savefig(fig: plt.Figure, folder: str | Path, name: str) -> list[Path]:
+    """Save ``fig`` as ``folder/name.png`` and ``folder/name.pdf`` with fixed metadata.
+
+    Parameters
+    ----------
+    fig : matplotlib.figure.Figure
+    folder : str or Path
+        Output folder, created if missing.
+    name : str
+        File stem, by convention ``NN_slug`` with NN the notebook number.
+
+    Returns
+    -------
+    list of Path
+        The files written (PGF too when TeX is available).
+    """
+    folder = Path(folder)
+    written = []
+    formats = {
+        "png": {"Software": None},
+        "pdf": {"CreationDate": None, "ModDate": None, "Producer": None, "Creator": None},
+    }
+    if has_tex():
+        formats["pgf"] = None
+    for ext, metadata in formats.items():
+        buf = _io.BytesIO()
+        kwargs = {"metadata": metadata} if metadata is not None else {}
+        fig.savefig(buf, format=ext, bbox_inches="tight", **kwargs)
+        path = folder / f"{name}.{ext}"
+        with io.atomic_write(path, "wb") as f:
+            f.write(buf.getvalue())
+        written.append(path)
+    return written

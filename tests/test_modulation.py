@@ -1,0 +1,137 @@
+"""Delta modulation, eq. (1): exact invariant, examples, streaming = batch, error paths."""
+
+from fractions import Fraction
+from math import ceil
+
+import numpy as np
+import pytest
+from hypothesis import given, settings
+from hypothesis import strategies as st
+
+from tcu_lib.modulation import BOUND_TOL, DeltaModulator, delta_modulate
+
+# Inputs in [0, 1] with the edge values 0 and 1 drawn often (hypothesis favours bounds of floats()).
+unit = st.one_of(st.just(0.0), st.just(1.0), st.floats(0.0, 1.0, allow_nan=False))
+
+
+def exact_prefix_error(u, d):
+    """D_k - S_k at every prefix, in exact rational arithmetic (independent of the implementation)."""
+    S = D = Fraction(0)
+    out = []
+    for uk, dk in zip(u, d, strict=True):
+        S += Fraction(uk)
+        D += int(dk)
+        out.append(D - S)
+    return out
+
+
+@given(st.lists(unit, min_size=1, max_size=300))
+@settings(max_examples=300, deadline=None)
+def test_invariant_exact(u):
+    d = delta_modulate(u)
+    assert set(np.unique(d)) <= {0, 1}
+    errs = exact_prefix_error(u, d)
+    # 0 <= D_k - S_k < 1 holds exactly (Fractions; no tolerance needed), i.e. D_k = ceil(S_k)
+    assert all(0 <= e < 1 for e in errs)
+
+
+@given(st.lists(unit, min_size=1, max_size=50))
+@settings(max_examples=100, deadline=None)
+def test_digital_sum_is_ceil_of_analog_sum(u):
+    d = delta_modulate(u)
+    S = Fraction(0)
+    for k, uk in enumerate(u):
+        S += Fraction(uk)
+        assert int(d[: k + 1].sum()) == ceil(S)
+
+
+@given(st.floats(0.0, 1.0, allow_nan=False), st.integers(0, 2**32 - 1))
+@settings(max_examples=10, deadline=None)
+def test_long_run_no_drift(level, seed):
+    """20000 steps (5.5 h at 1 s): the invariant still holds exactly; a float-sum modulator would drift."""
+    rng = np.random.default_rng(seed)
+    u = np.clip(level + 0.2 * rng.standard_normal(20000), 0.0, 1.0)
+    d = delta_modulate(u)
+    S = sum(Fraction(x) for x in u)
+    # final prefix, exactly
+    assert 0 <= int(d.sum()) - S < 1
+
+
+def test_constant_examples():
+    # background.md §3.2: u = 0.3 -> 1,0,0,1,0,0,1,0,0,0 ; u = 0.5 -> 1,0,1,0,...
+    assert delta_modulate([0.3] * 10).tolist() == [1, 0, 0, 1, 0, 0, 1, 0, 0, 0]
+    assert delta_modulate([0.5] * 6).tolist() == [1, 0, 1, 0, 1, 0]
+    assert delta_modulate([0.0] * 5).tolist() == [0] * 5
+    assert delta_modulate([1.0] * 5).tolist() == [1] * 5
+
+
+def test_tenths_sum_exactly():
+    """0.1 as a double is slightly above 1/10, so ten of them sum to slightly above 1 in exact arithmetic:
+    eq. (1) then asks for a second pulse at step 9. Float sums (which round to exactly 1.0) would not."""
+    d = delta_modulate([0.1] * 10)
+    assert d.tolist() == [1] + [0] * 8 + [1]
+
+
+@given(st.lists(st.tuples(unit, unit), min_size=1, max_size=100))
+@settings(max_examples=100, deadline=None)
+def test_streaming_equals_batch_two_channels(pairs):
+    u = np.array(pairs)
+    batch = delta_modulate(u)
+    dm = DeltaModulator()
+    stream = np.array([dm.step(row) for row in u])
+    np.testing.assert_array_equal(batch, stream)
+    assert batch.shape == u.shape
+    # channels are independent: each column equals its one-channel modulation
+    for j in range(2):
+        np.testing.assert_array_equal(batch[:, j], delta_modulate(u[:, j]))
+
+
+def test_error_property_tracks_exact_error():
+    dm = DeltaModulator(channels=("heat",))
+    for _ in range(7):
+        dm.step(0.3)
+    # D = 3 pulses, S = 2.1 -> e = 0.9
+    assert dm.error[0] == pytest.approx(0.9, abs=1e-15)
+    dm.reset()
+    assert dm.k == 0 and dm.error[0] == 0.0
+
+
+def test_tiny_tolerance_around_bounds_is_clipped():
+    d = delta_modulate([1.0 + 0.5 * BOUND_TOL, -0.5 * BOUND_TOL, 1.0])
+    assert d.tolist() == [1, 0, 1]
+
+
+@pytest.mark.parametrize(
+    ("u", "match"),
+    [
+        ([[0.2, 0.1], [np.nan, 0.1]], r"channel 'heat' at step 1: input is nan"),
+        ([[0.2, 0.1], [0.2, np.inf]], r"channel 'cool' at step 1: input is inf"),
+        ([[0.2, 1.5]], r"channel 'cool' at step 0: input 1.5 is outside \[0, 1\]"),
+        ([[-0.01, 0.0]], r"channel 'heat' at step 0: input -0.01 is outside"),
+        ([[1.0 + 10 * BOUND_TOL, 0.0]], r"channel 'heat' at step 0"),
+    ],
+)
+def test_bad_inputs_raise_naming_channel_and_step(u, match):
+    with pytest.raises(ValueError, match=match):
+        delta_modulate(u)
+
+
+def test_bad_shapes_and_channels_raise():
+    with pytest.raises(ValueError, match=r"shape \(T,\) or \(T, m\)"):
+        delta_modulate(np.zeros((2, 2, 2)))
+    with pytest.raises(ValueError, match="expected 2 input"):
+        DeltaModulator().step([0.1, 0.2, 0.3])
+    with pytest.raises(ValueError, match="channels must be >= 1"):
+        DeltaModulator(0)
+    with pytest.raises(ValueError, match="1 channel names for 2 columns"):
+        delta_modulate(np.zeros((3, 2)), channels=("heat",))
+
+
+def test_failed_step_leaves_state_unchanged():
+    dm = DeltaModulator(channels=("heat", "cool"))
+    dm.step([0.4, 0.2])
+    before = dm.error.copy(), dm.k
+    with pytest.raises(ValueError, match="channel 'cool' at step 1"):
+        dm.step([0.4, np.nan])
+    np.testing.assert_array_equal(dm.error, before[0])
+    assert dm.k == before[1]
