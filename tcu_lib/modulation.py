@@ -14,9 +14,10 @@ Invariant (background.md §3.2, proof by induction): with :math:`D_k = \sum_{i\l
 .. math::  0 \le D_k - S_k < 1 \quad\text{for all } k, \qquad\text{i.e. } D_k = \lceil S_k \rceil .
 
 Implementation: instead of two growing floating-point sums (whose rounding drifts over long runs) the
-modulator keeps the running error :math:`e_k = D_k - S_k`, which stays in :math:`[0, 1)`, **exactly**: every
-IEEE double is an integer multiple of :math:`2^{-1074}`, so :math:`e_k` is held as a Python integer in units of
-:math:`2^{-1074}` and the comparison of eq. (1), :math:`D_{k-1} < S_k \Leftrightarrow e_{k-1} < u_k`, is exact.
+modulator keeps the running error :math:`e_k = D_k - S_k`, which stays in :math:`[0, 1)`, **exactly**:
+every IEEE double is an integer multiple of :math:`2^{-1074}`, so :math:`e_k` is held as a Python integer in
+units of :math:`2^{-1074}` and the comparison of eq. (1),
+:math:`D_{k-1} < S_k \Leftrightarrow e_{k-1} < u_k`, is exact.
 The invariant therefore holds against the exact sums of the given inputs, for runs of any length.
 
 Initial state: :math:`e_{-1} = 0` (both sums empty), so the first positive input gives an immediate pulse.
@@ -28,7 +29,7 @@ from collections.abc import Sequence
 
 import numpy as np
 
-#: Inputs within this distance outside [0, 1] are clipped to the bound (solver round-off); farther is an error.
+#: Inputs this close outside [0, 1] are clipped to the bound (solver round-off); farther is an error.
 BOUND_TOL = 1e-9
 
 # All finite doubles are integer multiples of 2**-1074; ONE is 1.0 in those units.
