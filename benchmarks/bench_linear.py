@@ -1,0 +1,153 @@
+"""Speed of the eq. (4) maximum-likelihood fit (tcu_lib.linear.fit_mle) on about 2000 samples at 6 s.
+
+Data: eq. (4) itself with known parameters, in closed loop under a saturated proportional law on the noisy
+output (as in tests/test_linear.py), seed 0, 2000 samples (3.3 h at 6 s).
+
+Rows, all measured in this process:
+
+* ``filterpy pass``: one likelihood evaluation by looping filterpy's KalmanFilter over the record. It is the
+  unit of the "x filterpy passes" column, so the figures can be compared across machines.
+* ``log_likelihood``: one evaluation through the CasADi recursion the fit uses.
+* ``fit_mle (cold)``: the first fit in the process (builds the CasADi graph for this record length).
+* ``fit_mle (warm)``: median of 5 further fits.
+* ``baseline: scipy L-BFGS-B + finite differences``: what one writes without derivatives: the same
+  likelihood (numpy Kalman loop, same start, same parametrisation) minimised by scipy with 2-point finite
+  difference gradients. Its optimum is compared with ours.
+
+Run: ``.venv/bin/python benchmarks/bench_linear.py [--quick]`` (``--quick`` skips the baseline).
+Requirement (issue 3): a fit on ~2000 samples takes at most 2 s on 2 cores.
+"""
+
+from __future__ import annotations
+
+import argparse
+import math
+import os
+import time
+
+import numpy as np
+import pandas as pd
+from filterpy.kalman import KalmanFilter
+from scipy.optimize import minimize
+
+from tcu_lib.linear import LinearModel, _initial_guess, _validate, fit_mle
+
+TRUTH = LinearModel(a=0.4, b_h=0.8, b_c=-2.0, Q=np.diag([0.01, 0.004]), R=0.01)
+N = 2000
+
+
+def closed_loop(model: LinearModel, n: int, rng: np.random.Generator, Kp: float = 0.3,
+                hold: int = 100) -> pd.DataFrame:
+    """Eq. (4) with noise under u_pi = Kp (r - y_measured), split range; r redrawn every ``hold`` steps."""
+    L = np.linalg.cholesky(model.Q)
+    x = np.array([40.0, 40.0])
+    rows = []
+    for k in range(n):
+        if k % hold == 0:
+            r = rng.uniform(30.0, 70.0)
+        y = x[1] + math.sqrt(model.R) * rng.standard_normal()
+        u_pi = min(max(Kp * (r - y), -1.0), 1.0)
+        u = np.array([max(u_pi, 0.0), max(-u_pi, 0.0)])
+        rows.append((model.dt * k, y, u[0], u[1]))
+        x = model.step(x, u) + L @ rng.standard_normal(2)
+    return pd.DataFrame(rows, columns=["t", "T_feed", "u_heat", "u_cool"])
+
+
+def filterpy_loglik(model: LinearModel, df: pd.DataFrame) -> float:
+    """log L by filterpy's KalmanFilter (update with y_k, then predict with u_k; burn-in not counted)."""
+    y, u = df["T_feed"].to_numpy(), df[["u_heat", "u_cool"]].to_numpy()
+    kf = model.kalman_filter(y[0])
+    ll = 0.0
+    for k in range(len(y)):
+        kf.update(y[k])
+        if k >= model.burn_in:
+            ll += kf.log_likelihood
+        KalmanFilter.predict(kf, u=u[k].reshape(2, 1))
+    return ll
+
+
+def numpy_nll(theta: np.ndarray, y: np.ndarray, u: np.ndarray, burn_in: int = 10) -> float:
+    """1/2 sum (e^2/S + log S) of the same filter, in plain numpy, theta as in fit_mle."""
+    a = 1.0 / (1.0 + math.exp(-theta[0]))
+    b_h, b_c = math.exp(theta[1]), -math.exp(theta[2])
+    q1, q2, R = np.exp(theta[3:6])
+    A = np.array([[1.0, 0.0], [a, 1.0 - a]])
+    B = np.array([[b_h, b_c], [0.0, 0.0]])
+    Q = np.diag([q1, q2])
+    x, P = np.array([y[0], y[0]]), 100.0 * np.eye(2)
+    nll = 0.0
+    for k in range(len(y)):
+        e = y[k] - x[1]
+        S = P[1, 1] + R
+        K = P[:, 1] / S
+        x = x + K * e
+        I_KH = np.eye(2) - np.outer(K, [0.0, 1.0])
+        P = I_KH @ P @ I_KH.T + np.outer(K, K) * R
+        if k >= burn_in:
+            nll += 0.5 * (e * e / S + math.log(S))
+        x = A @ x + B @ u[k]
+        P = A @ P @ A.T + Q
+    return nll
+
+
+def timed(fn, repeat: int = 1) -> tuple[float, object]:
+    times, out = [], None
+    for _ in range(repeat):
+        t0 = time.perf_counter()
+        out = fn()
+        times.append(time.perf_counter() - t0)
+    return float(np.median(times)), out
+
+
+def main() -> None:
+    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser.add_argument("--quick", action="store_true", help="skip the slow finite-difference baseline")
+    args = parser.parse_args()
+
+    df = closed_loop(TRUTH, N, np.random.default_rng(0))
+    cores = len(os.sched_getaffinity(0)) if hasattr(os, "sched_getaffinity") else os.cpu_count()
+    print(f"eq. (4) closed-loop record: {N} samples at {TRUTH.dt:g} s; {cores} cores available")
+
+    t_fp, ll_fp = timed(lambda: filterpy_loglik(TRUTH, df), repeat=3)
+    t_ll, ll_cas = timed(lambda: TRUTH.log_likelihood(df), repeat=3)
+    t_cold, model = timed(lambda: fit_mle(df))
+    t_warm, model = timed(lambda: fit_mle(df), repeat=5)
+    rows = [("filterpy pass (log L at the truth)", t_fp, "", ""),
+            ("log_likelihood (CasADi recursion)", t_ll, "", ""),
+            ("fit_mle (cold, first in process)", t_cold, model.fit_info["iterations"], ""),
+            ("fit_mle (warm, median of 5)", t_warm, model.fit_info["iterations"], "")]
+    print(f"log L at the truth: filterpy {ll_fp:.10f}, CasADi {ll_cas:.10f} "
+          f"(difference {ll_cas - ll_fp:.1e})")
+
+    if not args.quick:
+        (y, u), = _validate(df, TRUTH.dt, 10, for_fit=True)
+        p0 = _initial_guess([(y, u)])
+        theta0 = np.array([math.log(p0[0] / (1 - p0[0])), math.log(p0[1]), math.log(-p0[2]), *np.log(p0[3:])])
+        t_bl, res = timed(lambda: minimize(numpy_nll, theta0, args=(y, u), method="L-BFGS-B",
+                                           options={"maxiter": 500}))
+        p = res.x
+        base = LinearModel(a=1 / (1 + math.exp(-p[0])), b_h=math.exp(p[1]), b_c=-math.exp(p[2]),
+                           Q=np.diag(np.exp(p[3:5])), R=math.exp(p[5]))
+        d_ll = model.log_likelihood(df) - base.log_likelihood(df)
+        rows.append(("baseline: scipy L-BFGS-B + finite diff.", t_bl, res.nit,
+                     f"{res.nfev} f-evals; log L {d_ll:.1e} below ours; {res.message}"))
+
+    print(f"\n{'route':44s} {'time [s]':>9s} {'x filterpy passes':>18s} {'iter':>5s}  note")
+    for name, t, it, note in rows:
+        print(f"{name:44s} {t:9.3f} {t / t_fp:18.2f} {it!s:>5s}  {note}")
+    if not args.quick:
+        print(f"\nratio baseline / fit_mle (warm): {t_bl / t_warm:.1f}x")
+    verdict = "meets" if t_warm <= 2.0 else "MISSES"
+    print(f"requirement: fit on ~2000 samples <= 2 s -> warm {t_warm:.2f} s, cold {t_cold:.2f} s: {verdict}")
+
+    info = model.fit_info
+    print(f"\nrecovered vs true ({info['n_samples']} counted samples, status {info['status']}, "
+          f"{info['iterations']} IPOPT iterations, -log L = {info['neg_log_likelihood']:.3f})")
+    print(f"{'param':6s} {'true':>10s} {'estimate':>10s} {'SE':>10s} {'(est-true)/SE':>14s}")
+    for name, true, est in zip(info["param_names"], TRUTH.params, model.params, strict=True):
+        se = info["std_errors"][name]
+        print(f"{name:6s} {true:10.5f} {est:10.5f} {se:10.5f} {(est - true) / se:14.2f}")
+
+
+if __name__ == "__main__":
+    main()
