@@ -14,7 +14,6 @@ QUIET  := grep -v "is ignored: it is neither a file nor a directory" || true
 export OMP_NUM_THREADS := 1
 export OPENBLAS_NUM_THREADS := 1
 export MKL_NUM_THREADS := 1
-export MPLBACKEND := Agg
 export PYTHONHASHSEED := 0
 
 .PHONY: help env lock paper test lab clean

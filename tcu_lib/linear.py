@@ -84,6 +84,11 @@ DT = 6.0
 P0_SCALE = 100.0
 #: Default burn-in: samples at the start of each experiment that are filtered but not counted [-].
 BURN_IN = 10
+#: A fitted variance below this [K^2] (a standard deviation under 3e-5 K, far below any sensor resolution)
+#: is "on the edge": the likelihood wants it at zero.
+VARIANCE_EDGE = 1e-9
+#: ``a`` closer than this to 0 or 1 is on the edge of (0, 1).
+A_EDGE = 1e-6
 #: Fewest counted samples (after burn-in, all experiments together) fit_mle accepts: ~8 per parameter.
 MIN_SAMPLES = 50
 #: Columns an experiment must have (the resampled 6 s layout of tcu_lib.data.resample).
@@ -621,8 +626,8 @@ class LinearModel:
     def summary(self) -> pd.DataFrame:
         """Estimates and standard errors (if fitted) of ``a, b_h, b_c, q1, q2, R``."""
         se = (self.fit_info or {}).get("std_errors", {})
-        return pd.DataFrame({"estimate": self.params, "std_error": [se.get(n, np.nan) for n in PARAM_NAMES]},
-                            index=list(PARAM_NAMES))
+        std = [np.nan if se.get(n) is None else se[n] for n in PARAM_NAMES]
+        return pd.DataFrame({"estimate": self.params, "std_error": std}, index=list(PARAM_NAMES))
 
     # ---- persistence ----
 
@@ -831,20 +836,36 @@ def fit_mle(experiments: Any, *, burn_in: int = BURN_IN, P0: Any = None, dt: flo
     g, Hm = (np.array(v) for v in grad_hess(p_hat))
     g = g.ravel()
     Hm = 0.5 * (Hm + Hm.T)
-    eig = np.linalg.eigvalsh(Hm)
+
+    # A misspecified model can drive a variance to zero (e.g. all noise into the random walk q1, none into
+    # q2 or R): the optimum then sits on the edge of the admissible set, where the gradient does not vanish
+    # and the Hessian in that direction is not a curvature of the likelihood's peak. Such parameters
+    # (variances below VARIANCE_EDGE, a within A_EDGE of 0 or 1) are reported, held at their value, and
+    # left out of the Hessian; the standard errors of the others come from the Hessian of the free block.
+    edge = np.zeros(6, dtype=bool)
+    edge[0] = p_hat[0] < A_EDGE or p_hat[0] > 1.0 - A_EDGE
+    edge[3:] = p_hat[3:] < VARIANCE_EDGE
+    free = ~edge
+    H_free = Hm[np.ix_(free, free)]
+    eig = np.linalg.eigvalsh(H_free)
     if eig[0] <= 0:
         raise FitError(f"fit_mle: the Hessian of -log L at the optimum is not positive definite (smallest "
                        f"eigenvalue {eig[0]:.3g}): the parameters are not identifiable from these data")
-    cov = np.linalg.inv(Hm)
+    cov = np.full((6, 6), np.nan)
+    cov[np.ix_(free, free)] = np.linalg.inv(H_free)
     se = np.sqrt(np.diag(cov))
 
+    notes = [f"{n} = {v:.3g} is on the edge of the admissible set (the likelihood prefers it at its limit): "
+             "it is held there and has no standard error"
+             for n, v, e in zip(PARAM_NAMES, p_hat, edge, strict=True) if e]
     # At an interior optimum the gradient in the natural parameters vanishes. IPOPT sees the gradient in
-    # theta, g_theta = g * dp/dtheta, and dp/dtheta -> 0 at an edge (e.g. q2 = e^theta -> 0), so a variance
-    # the data cannot support ends near zero with g != 0. Flag a parameter whose first-order change of
+    # theta, g_theta = g * dp/dtheta, and dp/dtheta -> 0 at an edge, so a parameter the data push towards an
+    # edge can end with g != 0 without being caught above. Flag a free parameter whose first-order change of
     # -log L over one standard error, |g_i| SE_i, exceeds 1e-3 (interior optima give ~1e-12 here).
-    notes = [f"{n} = {v:.4g} is on the edge of the admissible set (|d(-log L)/d{n}| * SE = "
-             f"{abs(gi) * e:.2g}); its standard error is not meaningful"
-             for n, v, gi, e in zip(PARAM_NAMES, p_hat, g, se, strict=True) if abs(gi) * e > 1e-3]
+    notes += [f"{n} = {v:.4g} is close to the edge of the admissible set (|d(-log L)/d{n}| * SE = "
+              f"{abs(gi) * e:.2g}); its standard error is not meaningful"
+              for n, v, gi, e, f in zip(PARAM_NAMES, p_hat, g, se, free, strict=True)
+              if f and abs(gi) * e > 1e-3]
     for note in notes:
         warnings.warn(f"fit_mle: {note}", stacklevel=2)
 
@@ -854,7 +875,9 @@ def fit_mle(experiments: Any, *, burn_in: int = BURN_IN, P0: Any = None, dt: flo
                 "n_rows": int(sum(rec.n for rec in recs)), "n_experiments": len(recs),
                 "burn_in": int(burn_in),
                 "neg_log_likelihood": nll, "param_names": list(PARAM_NAMES),
-                "std_errors": {n: float(v) for n, v in zip(PARAM_NAMES, se, strict=True)},
-                "covariance": cov.tolist(), "warnings": notes}
+                "std_errors": {n: (float(v) if np.isfinite(v) else None)
+                               for n, v in zip(PARAM_NAMES, se, strict=True)},
+                "covariance": [[float(c) if np.isfinite(c) else None for c in row] for row in cov],
+                "on_edge": [n for n, e in zip(PARAM_NAMES, edge, strict=True) if e], "warnings": notes}
     return LinearModel(a=p_hat[0], b_h=p_hat[1], b_c=p_hat[2], Q=np.diag(p_hat[3:5]), R=p_hat[5], dt=dt,
                        P0=P0, burn_in=burn_in, fit_info=fit_info)

@@ -11,8 +11,6 @@ import io as _io
 import shutil
 from pathlib import Path
 
-
-
 import matplotlib.pyplot as plt
 
 from . import io

@@ -119,6 +119,20 @@ def test_noise_variance_on_the_boundary_warns():
     assert any(w.startswith("q2") for w in m.fit_info["warnings"])
 
 
+def test_variances_driven_to_zero_are_held_on_the_edge_without_standard_error():
+    # Truth with q2 and R both negligible: the likelihood drives them to zero. The fit must not fail; it
+    # holds them on the edge (no SE, listed in on_edge) and gives the others SEs from the free Hessian block.
+    truth = LinearModel(a=0.4, b_h=0.8, b_c=-2.0, Q=np.diag([0.02, 1e-14]), R=1e-14)
+    df = closed_loop(truth, 1500, np.random.default_rng(11))
+    with pytest.warns(UserWarning, match="on the edge"):
+        m = fit_mle(df)
+    assert {"q2", "R"} <= set(m.fit_info["on_edge"])
+    assert m.fit_info["std_errors"]["q2"] is None and np.isnan(m.summary().loc["R", "std_error"])
+    for name, true in (("a", 0.4), ("b_h", 0.8), ("b_c", -2.0)):
+        se = m.fit_info["std_errors"][name]
+        assert se > 0 and abs(getattr(m, name) - true) < 4 * se
+
+
 # ---------------------------------------------------------------------------------------------------------
 # The likelihood: exact against brute force, identical to filterpy
 # ---------------------------------------------------------------------------------------------------------

@@ -1,0 +1,78 @@
+"""Speed and accuracy of the simulated TCU (tcu_lib.plant), exact discretization vs a plain RK4 baseline.
+
+Run: ``.venv/bin/python benchmarks/bench_plant.py`` (about 30 s). Prints one table; writes nothing.
+
+* speed: wall time for 3600 simulated seconds (random binary inputs, noise and drift on), best of
+  ``--repeats``; the ratio is against RK4 at the same h = 0.1 s on the same parameters, in this process;
+* accuracy: max |T_feed| deviation over 600 s of random switching (deterministic plant) from an RK4
+  reference at h = 0.025 s, whose own error is ~1e-10 K;
+* cold start: building the cached discretization (matrix exponential) on first use of a parameter set.
+"""
+
+from __future__ import annotations
+
+import argparse
+import dataclasses
+import time
+
+import numpy as np
+
+from tcu_lib import plant as plant_mod
+from tcu_lib.plant import LONG_CIRCUIT, OIL, WATER, TCUParams, TCUPlant
+
+
+def wall_time(params: TCUParams, method: str, inputs: np.ndarray, repeats: int) -> float:
+    """Best-of-``repeats`` wall time [s] to step a fresh plant through ``inputs``."""
+    best = np.inf
+    for _ in range(repeats):
+        plant = TCUPlant(params, seed=0, method=method)
+        step = plant.step
+        t0 = time.perf_counter()
+        for uh, uc in inputs:
+            step(uh, uc)
+        best = min(best, time.perf_counter() - t0)
+    return best
+
+
+def feed_trace(params: TCUParams, method: str, inputs: np.ndarray) -> np.ndarray:
+    plant = TCUPlant(params.deterministic(), seed=0, method=method)
+    return np.array([plant.step(uh, uc)[0] for uh, uc in inputs])
+
+
+def main() -> None:
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("--seconds", type=int, default=3600, help="simulated seconds per timing run")
+    ap.add_argument("--repeats", type=int, default=3, help="timing repeats (best is reported)")
+    args = ap.parse_args()
+
+    rng = np.random.default_rng(0)
+    inputs = [tuple(int(v) for v in row) for row in rng.integers(0, 2, size=(args.seconds, 2))]
+    acc_inputs = [tuple(int(v) for v in row) for row in rng.integers(0, 2, size=(600, 2))]
+
+    cases = [("water", WATER, "exact"), ("water", WATER, "rk4"),
+             ("long_circuit", LONG_CIRCUIT, "exact"), ("long_circuit", LONG_CIRCUIT, "rk4"),
+             ("oil", OIL, "rk4")]
+    baseline = {name: wall_time(p, "rk4", inputs, args.repeats) for name, p, _ in cases if _ == "rk4"}
+
+    print(f"TCU plant: {args.seconds} simulated s per run, best of {args.repeats}; baseline = RK4, h = 0.1 s")
+    print(f"{'variant':13s} {'method':6s} {'states':>6s} {'wall [s]':>9s} {'us/step':>8s} "
+          f"{'x realtime':>11s} {'vs RK4':>7s} {'max|dT| [K]':>12s} {'cold [ms]':>10s}")
+    for name, p, method in cases:
+        plant_mod._exact_disc.cache_clear()
+        plant_mod._layout.cache_clear()
+        t0 = time.perf_counter()
+        TCUPlant(p, method=method)
+        cold = time.perf_counter() - t0
+        wall = baseline[name] if method == "rk4" else wall_time(p, method, inputs, args.repeats)
+        ref = feed_trace(dataclasses.replace(p, h=0.025), "rk4", acc_inputs)
+        err = np.abs(feed_trace(p, method, acc_inputs) - ref).max()
+        n_states = 2 * p.hose_cells + 6   # element, tank, cooler, hose cells, 2 sensors, valve
+        print(f"{name:13s} {method:6s} {n_states:6d} {wall:9.3f} {1e6 * wall / args.seconds:8.1f} "
+              f"{args.seconds / wall:11.0f} {baseline[name] / wall:7.1f} {err:12.2e} {1e3 * cold:10.1f}")
+    w = wall_time(WATER, "exact", inputs, 1)
+    print(f"\n`make paper` plant share (~30000 s of WATER): about {30000 / args.seconds * w:.2f} s "
+          f"(target <= 0.5 s per 3600 s: {'met' if w <= 0.5 * args.seconds / 3600 else 'NOT met'})")
+
+
+if __name__ == "__main__":
+    main()
