@@ -92,7 +92,7 @@ def random_steps(rng: np.random.Generator, duration_s: float, low: float, high: 
         raise ValueError("random_steps: need high > low, hold_max_s >= hold_min_s > 0, duration_s > 0")
     if min_jump >= high - low:
         raise ValueError(f"random_steps: min_jump {min_jump} K must be below the range {high - low} K")
-    times, levels = [0.0], [float(start) if start is not None else float(rng.uniform(low, high))]
+    times, levels = [0.0], [float(start) if start is not None else round(float(rng.uniform(low, high)), 1)]
     t = 0.0
     while True:
         t += quantum_s * np.ceil(rng.uniform(hold_min_s, hold_max_s) / quantum_s)

@@ -1,0 +1,66 @@
+"""Open-loop predictions of both models agree with each model's own simulation route."""
+
+import numpy as np
+import pandas as pd
+import pytest
+
+from tcu_lib.compare import filtered_states, open_loop_errors, open_loop_predictions
+from tcu_lib.linear import LinearModel
+from tcu_lib.nnarx import NNARX
+
+
+@pytest.fixture(scope="module")
+def experiment():
+    rng = np.random.default_rng(5)
+    n = 120
+    u = np.column_stack([rng.uniform(0, 1, n) * (rng.uniform(size=n) < 0.5), rng.uniform(0, 0.3, n)])
+    truth = LinearModel(a=0.4, b_h=0.8, b_c=-2.0, Q=np.diag([0.01, 0.004]), R=0.01)
+    _, y = truth.simulate(u, [50.0, 50.0], rng=rng)
+    return pd.DataFrame({"t": 6.0 * np.arange(n), "T_feed": y, "u_heat": u[:, 0], "u_cool": u[:, 1]})
+
+
+def test_filtered_states_follow_filterpy_update_then_predict(experiment):
+    m = LinearModel(a=0.4, b_h=0.8, b_c=-2.0, Q=np.diag([0.01, 0.004]), R=0.01)
+    xs = filtered_states(m, experiment)
+    kf = m.kalman_filter(experiment.T_feed[0])
+    for k in range(5):
+        kf.update(experiment.T_feed[k])
+        np.testing.assert_allclose(xs[k], kf.x[:, 0], atol=1e-12)
+        kf.predict(u=experiment[["u_heat", "u_cool"]].to_numpy()[k])
+
+
+def test_linear_predictions_equal_model_simulation(experiment):
+    m = LinearModel(a=0.4, b_h=0.8, b_c=-2.0, Q=np.diag([0.01, 0.004]), R=0.01)
+    starts, y_hat = open_loop_predictions(m, experiment, 10, starts=[8, 50])
+    u = experiment[["u_heat", "u_cool"]].to_numpy()
+    xs = filtered_states(m, experiment)
+    for k, row in zip(starts, y_hat, strict=True):
+        x, _ = m.simulate(u[k:k + 10], xs[k])
+        np.testing.assert_allclose(row, x[1:, 1], atol=1e-12)
+
+
+def test_nnarx_predictions_equal_model_predict(experiment):
+    model = NNARX(N=4, hidden=5, seed=3).fit_scaling([experiment])
+    starts, y_hat = open_loop_predictions(model, experiment, 7, starts=[4, 30, 100])
+    for k, row in zip(starts, y_hat, strict=True):
+        np.testing.assert_allclose(row, model.predict(experiment, int(k), 7), atol=1e-12)
+    _, err = open_loop_errors(model, experiment, 7, starts=[30])
+    np.testing.assert_allclose(err[0], experiment.T_feed.to_numpy()[31:38] - y_hat[1], atol=1e-12)
+
+
+def test_default_starts_cover_every_full_window(experiment):
+    m = LinearModel(a=0.4, b_h=0.8, b_c=-2.0, Q=np.diag([0.01, 0.004]), R=0.01)
+    starts, err = open_loop_errors(m, experiment, 20)
+    assert starts[0] == 8 and starts[-1] == len(experiment) - 21 and err.shape == (len(starts), 20)
+
+
+def test_bad_arguments(experiment):
+    m = LinearModel(a=0.4, b_h=0.8, b_c=-2.0, Q=np.diag([0.01, 0.004]), R=0.01)
+    with pytest.raises(ValueError, match="horizon must be an integer"):
+        open_loop_predictions(m, experiment, 0)
+    with pytest.raises(ValueError, match="start rows must lie in"):
+        open_loop_predictions(m, experiment, 10, starts=[115])
+    with pytest.raises(ValueError, match="needs 4 past rows"):
+        open_loop_predictions(NNARX(N=4, hidden=5).fit_scaling([experiment]), experiment, 5, starts=[2])
+    with pytest.raises(TypeError, match="LinearModel or an NNARX"):
+        open_loop_predictions(object(), experiment, 5)
