@@ -44,7 +44,7 @@ paper: env ## Run the whole study: notebooks 01.. in order into build/, outputs 
 	$(BIN)/python -m tcu_lib.pipeline
 
 test: env ## Run the tests, including every notebook in quick mode (outputs to a temporary folder)
-	$(BIN)/python -m pytest -n 2 --dist loadgroup
+	$(BIN)/python -m pytest -n 2 --dist loadfile
 
 lab: env ## Start JupyterLab on 127.0.0.1:8888
 	$(BIN)/jupyter lab --no-browser --ip 127.0.0.1 --port 8888 $$( [ "$$(id -u)" = 0 ] && echo --allow-root )

@@ -1,5 +1,7 @@
 """Every numbered notebook: committed clean, documented parameters, and executed by papermill in quick mode.
 
+`make test` distributes tests by file (`--dist loadfile`), so these run in order on one worker.
+
 The notebooks run in order in one temporary study folder (data, models, figures, results under it), so each
 one reads what the previous ones wrote there, and nothing is written over the committed outputs.
 """
@@ -42,7 +44,6 @@ def test_notebook_is_committed_clean_and_documented(nb):
 
 
 @pytest.mark.notebook
-@pytest.mark.xdist_group("notebooks")
 @pytest.mark.parametrize("nb", NOTEBOOKS, ids=IDS)
 def test_notebook_runs_in_quick_mode(nb, study_root):
     params = {"quick": True}
