@@ -786,6 +786,10 @@ class TCUPlant:
         Hidden truths at time ``t`` (see :meth:`truth`).
     energy : dict
         Cumulative energies since t = 0 [J] (see :meth:`energy`).
+    T_cw_offset, heater_factor, valve_stuck_closed : float, float, bool
+        Fault injection (set by :mod:`tcu_lib.faults`): a step of the cooling-water supply temperature
+        [K], the fraction of the rated heater power the element delivers, and a valve that stays closed.
+        Defaults 0.0, 1.0 and False: the healthy unit.
 
     Notes
     -----
@@ -851,6 +855,10 @@ class TCUPlant:
         self._P_heat = 0.0
         self._Q_cool = 0.0
         self._interlock = False
+        # fault injection (tcu_lib.faults sets these; defaults are the healthy unit)
+        self.T_cw_offset = 0.0  # K added to the cooling-water supply temperature
+        self.heater_factor = 1.0  # fraction of the rated heater power that the element delivers
+        self.valve_stuck_closed = False  # the cooling valve stays closed whatever the command
         self._update_interlock()
         self._y = self._measure(self._rng.standard_normal(2))
 
@@ -883,7 +891,9 @@ class TCUPlant:
         p = self.params
         T_cw, q_cw, T_amb, mains = self._disturbances()
         # heater power with the mains drift, P ~ V^2; the safety latch (evaluated at t) cuts it
-        P_el = p.P_h * mains * mains if (uh and not self._interlock) else 0.0
+        P_el = self.heater_factor * p.P_h * mains * mains if (uh and not self._interlock) else 0.0
+        if self.valve_stuck_closed:
+            uc = 0
         E_cool, E_loss = self._stepper.advance(P_el, uc, T_amb, T_cw, q_cw)
         e = self._energy
         e["heater"] += P_el * self.dt
@@ -943,8 +953,8 @@ class TCUPlant:
         """Current (T_cw [degC], q_cw [L/min], T_amb [degC], mains voltage factor [-])."""
         p, o = self.params, self._ou
         # the flow factor is kept >= 5 % of the mean (a 9.5-sigma event at the default 10 %)
-        return (p.T_cw + float(o[0]), p.q_cw * max(1.0 + float(o[1]), 0.05), p.T_amb + float(o[2]),
-                1.0 + float(o[3]))
+        return (p.T_cw + self.T_cw_offset + float(o[0]), p.q_cw * max(1.0 + float(o[1]), 0.05),
+                p.T_amb + float(o[2]), 1.0 + float(o[3]))
 
     def _update_interlock(self) -> None:
         """(B7) Safety thermostat on the tank: trip at T_max, release only below T_max - T_hyst."""

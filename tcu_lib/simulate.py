@@ -33,6 +33,7 @@ import numpy as np
 import pandas as pd
 from tqdm import tqdm
 
+from .faults import FaultInjector
 from .modulation import BOUND_TOL, DeltaModulator
 
 #: Delay settings: no delay, the measured solve time rounded up to the next 1 s modulator tick, or an int [s].
@@ -62,7 +63,8 @@ def _validate_input(u) -> tuple[float, float]:
 def run_closed_loop(plant, controller, reference: Callable[[float], float] | Sequence[float],
                     duration_s: int, *, delay: str | int = "none", budget_s: float | None = 3.0,
                     u_init: tuple[float, float] = (0.0, 0.0), modulator: DeltaModulator | None = None,
-                    progress: bool = False, clock: Callable[[], float] = time.perf_counter) -> pd.DataFrame:
+                    progress: bool = False, clock: Callable[[], float] = time.perf_counter,
+                    faults=()) -> pd.DataFrame:
     """Run ``controller`` on ``plant`` for ``duration_s`` seconds and log every second.
 
     Parameters
@@ -90,6 +92,8 @@ def run_closed_loop(plant, controller, reference: Callable[[float], float] | Seq
         Show a tqdm progress bar.
     clock : callable
         Wall clock used only to time controller calls when the controller does not report ``solve_time``.
+    faults : sequence of tcu_lib.faults.Fault
+        Faults to inject (sensor, actuator, disturbance, solver, reference); see :mod:`tcu_lib.faults`.
 
     Returns
     -------
@@ -117,33 +121,42 @@ def run_closed_loop(plant, controller, reference: Callable[[float], float] | Seq
             raise ValueError(f"run_closed_loop: reference has {len(r_arr)} values, need {duration_s}")
         r_of_t = lambda t: float(r_arr[int(t)])
     modulator = modulator or DeltaModulator(("heat", "cool"))
+    injector = FaultInjector(faults)
 
     u = _validate_input(u_init)  # input acting now
     pending: list[tuple[int, tuple[float, float]]] = []  # (time it takes effect, input)
     rows: list[dict] = []
-    y_feed, y_ret = plant.measurement
+    y_plant = plant.measurement
     for k in tqdm(range(duration_s), disable=not progress, mininterval=1.0, desc="closed loop"):
         t = k  # [s]
-        r = float(r_of_t(t))
-        events: list[str] = []
+        events: list[str] = injector.transitions(t)
+        injector.configure_plant(plant, t)
+        r = injector.reference(t, float(r_of_t(t)))
+        y_feed, y_ret = injector.measurement(t, y_plant)  # what the sensors read at t
         info: dict = {}
         if k % period == 0:
             # ---- controller tick: u_new = controller.step(r, y) ------------------------------------------
             keep = pending[-1][1] if pending else u  # the input that would act without this tick
+            injected = injector.solver_outcome(t)
             t0 = clock()
             try:
+                if injected == "failure":
+                    raise RuntimeError("injected solver failure (fault)")
                 u_new = _validate_input(controller.step(r, y_feed))
                 failed = False
             except Exception as exc:  # a controller never crashes the experiment
                 u_new, failed = keep, True
-                events.append(f"controller_error: {type(exc).__name__}: {exc}")
+                events.append(f"controller_error: {type(exc).__name__}: {exc}; previous input kept")
             elapsed = clock() - t0
             info = dict(getattr(controller, "info", {}) or {})
             solve_time = float(info.get("solve_time", elapsed))  # logged only if the controller reports it
             ev = getattr(controller, "event", "")
             if ev:
                 events.append(ev)
-            if not failed and budget_s is not None and solve_time > budget_s:
+            if not failed and injected == "timeout":
+                events.append("budget_overrun: injected solver timeout (fault), previous input kept")
+                u_new = keep
+            elif not failed and budget_s is not None and solve_time > budget_s:
                 events.append(f"budget_overrun: {solve_time:.3f} s > {budget_s} s, previous input kept")
                 u_new = keep
             if hasattr(controller, "applied"):
@@ -159,7 +172,7 @@ def run_closed_loop(plant, controller, reference: Callable[[float], float] | Seq
         row.update(info)
         row["event"] = "; ".join(events)
         rows.append(row)
-        y_feed, y_ret = plant.step(int(ud[0]), int(ud[1]))
+        y_plant = plant.step(int(ud[0]), int(ud[1]))
     df = pd.DataFrame(rows)
     front = ["t", "r", "T_feed", "T_return", "u_heat", "u_cool", "ud_heat", "ud_cool"]
     rest = [c for c in df.columns if c not in front and c != "event"]
