@@ -111,7 +111,7 @@ def main() -> None:
         print(f"{mode:10s} {wall:7.1f} {s['epochs_run']:6d} {s['stopped']:>10s} {s['best_epoch']:5d} "
               f"{s['val_one_step']:11.2e} {s['val_free_run']:10.2e} {rmse:15.3f} "
               f"{s['stability_residual']:7.3f}")
-    print("\nLosses: eq. (11) on the 32 validation subsequences, scaled output units (y_scale = "
+    print("\nLosses: eq. (13) on the 32 validation subsequences, scaled output units (y_scale = "
           f"{float(r.model.y_scale[0]):.2f} degC);\n'free RMSE' = open-loop error over 124 steps (12.4 min), "
           "best checkpoint; nu = stability residual (< 0: ISS condition met).")
 

@@ -1,6 +1,6 @@
 r"""Closed-loop performance as in the paper's Table 1 (Section V).
 
-The stage cost of eq. (11) is split into a tracking part and an energy part,
+The stage cost of eq. (14) is split into a tracking part and an energy part,
 
 .. math::
 
@@ -27,21 +27,21 @@ PAPER_TABLE = {
 
 
 def costs(log: pd.DataFrame, lam: float = 50.0, t0_min: float = 10.0, t_end_min: float = 56.0) -> dict:
-    """Tracking, energy and total cost of eq. (11), averaged over :math:`t_0 \\le t < t_{end}`.
+    """Tracking, energy and total cost of eq. (14), averaged over :math:`t_0 \\le t < t_{end}`.
 
     Parameters
     ----------
     log : DataFrame
         A closed-loop log with columns ``t`` [s], ``r``, ``T_feed`` [degC], ``u_heat``, ``u_cool``.
     lam : float
-        Energy weight :math:`\\lambda` of eq. (11).
+        Energy weight :math:`\\lambda` of eq. (14).
     t0_min, t_end_min : float
         Averaging window [min].
 
     Returns
     -------
     dict
-        ``tracking`` [K^2], ``energy`` and ``total`` (same units as eq. 11), ``n`` (rows averaged).
+        ``tracking`` [K^2], ``energy`` and ``total`` (same units as eq. 14), ``n`` (rows averaged).
 
     Raises
     ------
@@ -67,7 +67,7 @@ def costs(log: pd.DataFrame, lam: float = 50.0, t0_min: float = 10.0, t_end_min:
     if bad.any():
         first = float(w["t"].to_numpy()[np.argmax(bad)])
         raise ValueError(f"costs: non-finite T_feed, r or input at t = {first:g} s inside the window")
-    # tracking (y - r)^2 and energy lambda (u_heat + u_cool), eq. (11), each averaged over the window
+    # tracking (y - r)^2 and energy lambda (u_heat + u_cool), eq. (14), each averaged over the window
     tracking = float(np.mean((y - r) ** 2))
     energy = float(lam * np.mean(u))
     return {"tracking": tracking, "energy": energy, "total": tracking + energy, "n": int(sel.sum())}

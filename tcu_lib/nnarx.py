@@ -31,9 +31,9 @@ Conventions
 
 Training (:func:`train`) follows Section III-D: :math:`N_t = 84` random subsequences of :math:`N_s = 133`
 steps from the training experiments, :math:`N_v = 32` from a separate validation experiment, the MSE of
-eq. (11) after a washout, full batch per epoch, stop when the validation criterion is below ``tol`` = 1e-4
+eq. (13) after a washout, full batch per epoch, stop when the validation criterion is below ``tol`` = 1e-4
 (in scaled output units) or after ``max_epochs``; the best checkpoint by validation loss is kept. Both
-readings of eq. (11) are implemented (see :func:`one_step_loss` and :func:`free_run_loss`); the default is
+readings of eq. (13) are implemented (see :func:`one_step_loss` and :func:`free_run_loss`); the default is
 the free run (simulation error), the reason is given in :func:`train`.
 
 Cost and determinism. The free-run loss has a hand-written backpropagation through time (:class:`_FreeRun`,
@@ -818,7 +818,7 @@ def _checked_array(value, shape: list[int], fieldname: str, fail) -> np.ndarray:
 
 
 # ----------------------------------------------------------------------------------------------------------
-# Losses, eq. (11)
+# Losses, eq. (13)
 # ----------------------------------------------------------------------------------------------------------
 def _split_U1(model: NNARX) -> tuple[torch.Tensor, torch.Tensor]:
     """First-layer weights on the output lags and on the input lags, both in chronological lag order.
@@ -850,7 +850,7 @@ def _one_step_scaled(model: NNARX, ys: torch.Tensor, us: torch.Tensor, washout: 
     # eqs. (9)-(10) with U_1 x_k + W_1 u_k = W_y Y_k + W_u U_k
     y_hat = torch.tanh(Y @ W_y.T + U @ W_u.T + model.b1) @ model.U0.T + model.b0
     i0 = washout - N
-    # eq. (11): alpha * sum_i sum_{k >= N_w} (y_hat_{k+1} - y_{k+1})^2, alpha = 1 / number of terms
+    # eq. (13): alpha * sum_i sum_{k >= N_w} (y_hat_{k+1} - y_{k+1})^2, alpha = 1 / number of terms
     return torch.mean((y_hat[:, i0:] - ys[:, N + 1 + i0:]) ** 2)
 
 
@@ -942,7 +942,7 @@ def _free_run_scaled(model: NNARX, ys: torch.Tensor, us: torch.Tensor, washout: 
     else:
         y_hat = _free_run_forward(drive, Y0, W_y, model.U0, model.b0)[0][:, N:]
     i0 = washout - N
-    # eq. (11): alpha * sum_i sum_{k >= N_w} (y_hat_{k+1} - y_{k+1})^2, alpha = 1 / number of terms
+    # eq. (13): alpha * sum_i sum_{k >= N_w} (y_hat_{k+1} - y_{k+1})^2, alpha = 1 / number of terms
     loss = torch.mean((y_hat[:, i0:] - ys[:, N + 1 + i0:]) ** 2)
     return (loss, y_hat) if return_predictions else loss
 
@@ -984,10 +984,10 @@ def _check_washout(model: NNARX, length: int, washout: int | None) -> int:
 
 
 def one_step_loss(model: NNARX, sub: Subsequences, washout: int | None = None) -> torch.Tensor:
-    r"""Eq. (11) read as one-step (teacher-forced) prediction error, in scaled output units.
+    r"""Eq. (13) read as one-step (teacher-forced) prediction error, in scaled output units.
 
     .. math::  \mathcal{L} = \alpha \sum_{i=1}^{N_t} \sum_{k=N_w}^{L-2}
-               \big(\eta(x^{\{i\}}_k, u^{\{i\}}_k) - y^{\{i\}}_{k+1}\big)^2                     \qquad (11)
+               \big(\eta(x^{\{i\}}_k, u^{\{i\}}_k) - y^{\{i\}}_{k+1}\big)^2                     \qquad (13)
 
     with every :math:`x_k` built from *measured* data (eq. 7), rows :math:`k = 0..L-1` of each window,
     :math:`\alpha` = 1 / (number of terms), errors divided by ``y_scale``. (Eq. 11 pairs the prediction
@@ -999,7 +999,7 @@ def one_step_loss(model: NNARX, sub: Subsequences, washout: int | None = None) -
 
 
 def free_run_loss(model: NNARX, sub: Subsequences, washout: int | None = None) -> torch.Tensor:
-    r"""Eq. (11) read as simulation error: the same sum as :func:`one_step_loss`, but only :math:`x_N` is
+    r"""Eq. (13) read as simulation error: the same sum as :func:`one_step_loss`, but only :math:`x_N` is
     built from measured data; afterwards the model's own predictions fill the output part of the state
     (the input part is always measured). This is what the MPC uses over its horizon, and what ``ssnet``
     trains (there from a random initial state, hence its washout). Scaled output units.
@@ -1009,7 +1009,7 @@ def free_run_loss(model: NNARX, sub: Subsequences, washout: int | None = None) -
 
 
 def loss(model: NNARX, sub: Subsequences, mode: str = "free_run", washout: int | None = None) -> torch.Tensor:
-    """Eq. (11) in ``mode`` "free_run" or "one_step" (:func:`free_run_loss`, :func:`one_step_loss`)."""
+    """Eq. (13) in ``mode`` "free_run" or "one_step" (:func:`free_run_loss`, :func:`one_step_loss`)."""
     if mode == "free_run":
         return free_run_loss(model, sub, washout)
     if mode == "one_step":
@@ -1045,9 +1045,9 @@ class TrainResult:
     model : NNARX
         The model with the best checkpoint (lowest validation criterion) loaded.
     history : dict of lists
-        Per epoch: ``epoch``; ``train_loss`` (eq. 11 in the training mode, before that epoch's update);
+        Per epoch: ``epoch``; ``train_loss`` (eq. 13 in the training mode, before that epoch's update);
         ``objective`` (train_loss plus the stability penalty, if enabled); ``val_loss`` (the stopping
-        criterion: validation eq. 11 in the training mode, after the update); ``val_one_step`` and
+        criterion: validation eq. 13 in the training mode, after the update); ``val_one_step`` and
         ``val_free_run`` (both validation criteria, after the update); ``stability_residual``. All losses in
         scaled output units (multiply the square root by ``y_scale`` for degC RMSE).
     settings : dict
@@ -1106,7 +1106,7 @@ def train(model_or_config: NNARX | dict | None, train_experiments, val_experimen
           optimizer: str = "adam", stability_regularizer: bool | dict = False, grad_clip: float | None = None,
           seed: int = 0, threads: int = 1, fit_scaling: bool | None = None,
           input_bounds: tuple | None = None, progress: bool = True) -> TrainResult:
-    r"""Train an NNARX as in Section III-D: TBPTT subsequences, eq. (11), validation stop and checkpoint.
+    r"""Train an NNARX as in Section III-D: TBPTT subsequences, eq. (13), validation stop and checkpoint.
 
     Parameters
     ----------
@@ -1118,9 +1118,9 @@ def train(model_or_config: NNARX | dict | None, train_experiments, val_experimen
     val_experiment : DataFrame or list of DataFrames
         The separate validation experiment.
     loss_mode : {"free_run", "one_step"}
-        Reading of eq. (11) used for training *and* for the stopping criterion. Default "free_run": the
+        Reading of eq. (13) used for training *and* for the stopping criterion. Default "free_run": the
         model serves as a 30-step predictor in the MPC and is judged by 70-step open-loop predictions
-        (Fig. 5), which is the simulation error; eq. (11)'s washout only makes sense for simulation; and the
+        (Fig. 5), which is the simulation error; eq. (13)'s washout only makes sense for simulation; and the
         cited implementation (``ssnet``) trains in free run. "one_step" is the literal "one-step prediction".
     n_train, n_val, seq_len : int
         :math:`N_t` = 84, :math:`N_v` = 32, :math:`N_s` = 133 (rows per subsequence).
@@ -1231,7 +1231,7 @@ def train(model_or_config: NNARX | dict | None, train_experiments, val_experimen
         bar = tqdm(range(1, max_epochs + 1), disable=not progress, desc="NNARX", unit="epoch")
         for epoch in bar:
             opt.zero_grad(set_to_none=True)
-            mse = train_fn(model, ys_t, us_t, washout)  # eq. (11) on the N_t subsequences
+            mse = train_fn(model, ys_t, us_t, washout)  # eq. (13) on the N_t subsequences
             objective = mse
             if reg_kwargs is not None:
                 objective = mse + stability_penalty(model._stability_residual_tensor(), **reg_kwargs)

@@ -66,6 +66,7 @@ def run_all(notebooks: list[Path], build_dir: Path, quick: bool = False, root: P
     if root is not None:
         for name in FOLDER_PARAMETERS:
             parameters[name] = str(Path(root) / name.removesuffix("_dir"))
+        parameters["update_readme"] = False  # the README shows the committed results only
     times = {}
     for nb in notebooks:
         echo(f"==> {nb.name}{' (quick)' if quick else ''}")

@@ -235,7 +235,7 @@ def test_casadi_parity_values_and_jacobians(fitted_model):
     np.testing.assert_array_equal(Jx[:-3], A[:-3])
 
 
-# ---- eq. (11): losses, two routes -----------------------------------------------------------------------
+# ---- eq. (13): losses, two routes -----------------------------------------------------------------------
 @pytest.fixture(scope="module")
 def subsequences(data, fitted_model):
     arrays = fitted_model._arrays(data[0], "train")

@@ -9,7 +9,7 @@ README = (paths.ROOT / "README.md").read_text()
 
 
 def test_readme_log_schema_matches_the_code():
-    assert schema_table().strip() in README, "README's log schema table differs from tcu_lib.data.schema_table()"
+    assert schema_table().strip() in README, "README's log schema differs from tcu_lib.data.schema_table()"
 
 
 def test_readme_lists_every_committed_figure_and_its_notebook():

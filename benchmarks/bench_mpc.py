@@ -1,0 +1,157 @@
+"""Speed of the economic MPC (tcu_lib.mpc, eqs. 14-18) in closed loop on the simulated TCU.
+
+Everything is measured in this process, the chosen formulation and the paper-like baseline in the same run:
+
+* plant: :class:`tcu_lib.plant.TCUPlant` (water unit), seed 1, started at rest at 40 degC;
+  :func:`tcu_lib.simulate.run_closed_loop` with the measured solve time as input delay and the paper's 3 s
+  budget (a slower tick is discarded and counted as an overrun);
+* reference: 40 -> 52 -> 45 -> 60 -> 38 -> 50 -> 56 degC over 2400 s = 400 MPC ticks; the steps to 60 and to
+  38 degC exceed what the heater and cooler cover in 30 steps, so the soft terminal constraint acts there;
+* NNARX: the paper's architecture trained with :func:`tcu_lib.nnarx.train` (1500 epochs, seed 0) on PI data
+  from the same plant (notebook 01's settings: two 2400 s training runs, one 1800 s validation run, seed 0);
+* linear model: eq. (4) with typical numbers of this unit, a = 0.4, b_h = 0.7 K, b_c = -2 K,
+  Q = diag(1e-3, 1e-3) K^2, R = 0.01 K^2;
+* rows: ``lifted`` (the default: lifted NNARX / condensed linear, dual warm start, second guess after a
+  target change), ``lifted, primal warm start`` (ablation), ``multiple shooting (paper-like)``: every state a
+  variable, CasADi's own SX derivatives, the paper's primal warm start only;
+* columns: per tick, ``info["solve_time"]`` (the whole :meth:`MPC.step`: estimation, equilibrium, solve, which
+  is what the 3 s budget sees), IPOPT iterations, budget overruns, fallbacks, relaxed terminal constraints,
+  the largest terminal multiplier of the feasible solves (the exact penalty needs rho = 1e4 above it), and
+  the closed-loop cost of the paper's table (mean over t >= 600 s of (y - r)^2 and 50 (u_heat + u_cool));
+* largest feasible steps (:func:`tcu_lib.mpc.largest_feasible_step`) of both models from 40 and 60 degC.
+
+Requirements (issue 5): NN-MPC median <= 10 ms, p90 <= 25 ms, max <= 300 ms, no budget overrun, median at
+least 5x below the paper-like formulation; linear MPC median <= 5 ms. Timings on a shared machine vary by
+10-20 % between runs; the ratios measured in one run are steadier.
+
+Run: ``.venv/bin/python benchmarks/bench_mpc.py [--quick]`` (about 2 minutes; ``--quick``: 300 training
+epochs and 900 s of closed loop, about 40 s). Prints Markdown tables; writes nothing.
+"""
+
+from __future__ import annotations
+
+import argparse
+import os
+import time
+
+import numpy as np
+import pandas as pd
+import torch
+
+from tcu_lib import dataset
+from tcu_lib.data import resample
+from tcu_lib.linear import LinearModel
+from tcu_lib.mpc import MPC, RHO, largest_feasible_step
+from tcu_lib.nnarx import train
+from tcu_lib.plant import TCUPlant
+from tcu_lib.references import Steps
+from tcu_lib.simulate import run_closed_loop
+
+REFERENCE = Steps((0.0, 300.0, 660.0, 1020.0, 1440.0, 1860.0, 2160.0),
+                  (40.0, 52.0, 45.0, 60.0, 38.0, 50.0, 56.0), 2400.0)
+LINEAR = LinearModel(a=0.4, b_h=0.7, b_c=-2.0, Q=np.diag([1e-3, 1e-3]), R=0.01)
+CONFIGS = {  # row label -> MPC keyword arguments
+    "lifted (chosen)": {},
+    "lifted, primal warm start": {"dual_warm_start": False},
+    "multiple shooting (paper-like)": {"formulation": "multiple_shooting", "dual_warm_start": False,
+                                       "second_guess": False},
+}
+
+
+def nnarx_model(epochs: int):
+    """The NNARX of the benchmark: PI data from the plant (notebook 01's settings), seeded training."""
+    refs, val = dataset.identification_references(0, 2, 2400, 1800, 30.0, 80.0, 120.0, 600.0)
+    logs = dataset.collect("water", [*refs, val], dataset.experiment_seeds(0, 3), Kp=0.25, Ki=0.004)
+    t0 = time.perf_counter()
+    res = train(None, [resample(d) for d in logs[:2]], resample(logs[2]), max_epochs=epochs, seed=0,
+                progress=False, input_bounds=(0.0, 1.0))
+    rmse = float(np.sqrt(res.summary["val_free_run"]) * float(res.model.y_scale[0]))
+    print(f"NNARX: {epochs} epochs in {time.perf_counter() - t0:.1f} s, validation free-run RMSE "
+          f"{rmse:.2f} K")
+    return res.model
+
+
+def closed_loop(model, kwargs: dict, duration: int) -> dict:
+    """One closed-loop run; statistics of the MPC ticks."""
+    t_build = time.perf_counter()
+    mpc = MPC(model, **kwargs)
+    t_build = time.perf_counter() - t_build
+    log = run_closed_loop(TCUPlant(seed=1, T0=40.0), mpc, REFERENCE, duration, delay="measured", budget_s=3.0)
+    ticks = log[log.t % mpc.period_s == 0]
+    st = 1e3 * ticks.solve_time.to_numpy()
+    feasible = ticks[(ticks.success == 1.0) & (ticks.terminal_relaxed == 0.0)]
+    late = log[log.t >= 600.0]
+    return {"ticks": len(ticks), "median": np.median(st), "p90": np.percentile(st, 90), "max": st.max(),
+            "it_med": np.median(ticks.iterations), "it_max": ticks.iterations.max(),
+            "overruns": int(ticks.event.str.contains("budget_overrun").sum()),
+            "fallbacks": int(ticks.fallback.sum()), "relaxed": int(ticks.terminal_relaxed.sum()),
+            "lam_max": float(feasible.lam_terminal.max()),
+            "tracking": float(((late.T_feed - late.r) ** 2).mean()),
+            "energy": float((50.0 * (late.u_heat + late.u_cool)).mean()), "build_s": t_build}
+
+
+def main() -> None:
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("--quick", action="store_true", help="300 training epochs, 900 s of closed loop")
+    args = ap.parse_args()
+    torch.set_num_threads(1)
+    duration = 900 if args.quick else int(REFERENCE.duration)
+    cores = len(os.sched_getaffinity(0)) if hasattr(os, "sched_getaffinity") else os.cpu_count()
+    omp = os.environ.get("OMP_NUM_THREADS", "unset")
+    print(f"bench_mpc: {cores} cores available, OMP_NUM_THREADS={omp}, closed loop {duration} s = "
+          f"{duration // 6} MPC ticks, plant seed 1")
+    nn = nnarx_model(300 if args.quick else 1500)
+
+    rows = []
+    for mname, model in (("NN-MPC", nn), ("linear MPC", LINEAR)):
+        for label, kwargs in CONFIGS.items():
+            if mname == "linear MPC" and label.startswith("lifted, primal"):
+                continue
+            rows.append({"controller": mname, "formulation": label, **closed_loop(model, kwargs, duration)})
+            r = rows[-1]
+            print(f"  {mname:10s} {label:32s} median {r['median']:6.1f} ms  max {r['max']:6.1f} ms",
+                  flush=True)
+    df = pd.DataFrame(rows)
+
+    print("\n### Closed-loop MPC timing (per 6 s tick, whole `MPC.step`)\n")
+    print("| controller | formulation | ticks | median [ms] | p90 [ms] | max [ms] | IPOPT it. median / max | "
+          "overruns | fallbacks | relaxed | max abs lambda_term (feasible) | tracking [K^2] | energy | "
+          "build [s] |")
+    print("|---|---|---:|---:|---:|---:|---:|---:|---:|---:|---:|---:|---:|---:|")
+    for r in rows:
+        print(f"| {r['controller']} | {r['formulation']} | {r['ticks']} | {r['median']:.1f} | "
+              f"{r['p90']:.1f} | {r['max']:.1f} | {r['it_med']:.0f} / {r['it_max']:.0f} | {r['overruns']} | "
+              f"{r['fallbacks']} | {r['relaxed']} | {r['lam_max']:.0f} | {r['tracking']:.2f} | "
+              f"{r['energy']:.2f} | "
+              f"{r['build_s']:.2f} |")
+
+    def pick(c, f):
+        return df[(df.controller == c) & (df.formulation == f)].iloc[0]
+
+    nn_c, nn_b = pick("NN-MPC", "lifted (chosen)"), pick("NN-MPC", "multiple shooting (paper-like)")
+    li_c, li_b = pick("linear MPC", "lifted (chosen)"), pick("linear MPC", "multiple shooting (paper-like)")
+    ratio_nn, ratio_lin = nn_b["median"] / nn_c["median"], li_b["median"] / li_c["median"]
+    print(f"\nmedian ratio paper-like / chosen: NN-MPC {ratio_nn:.1f}x, linear MPC {ratio_lin:.1f}x")
+
+    print("\n### Largest step the hard terminal equality allows (horizon 30 x 6 s)\n")
+    print("| model | from [degC] | up [K] | down [K] |")
+    print("|---|---:|---:|---:|")
+    for mname, model in (("NNARX", nn), ("linear", LINEAR)):
+        mpc = MPC(model)
+        for T in (40.0, 60.0):
+            up, down = (largest_feasible_step(mpc, T, d, tol=0.05).step for d in (1, -1))
+            print(f"| {mname} | {T:.0f} | {up:.2f} | {down:.2f} |")
+
+    checks = [("NN-MPC median <= 10 ms", nn_c["median"] <= 10.0),
+              ("NN-MPC p90 <= 25 ms", nn_c["p90"] <= 25.0),
+              ("NN-MPC max <= 300 ms", nn_c["max"] <= 300.0),
+              ("NN-MPC no budget overrun", nn_c["overruns"] == 0),
+              ("NN-MPC median >= 5x faster than paper-like", ratio_nn >= 5.0),
+              ("linear MPC median <= 5 ms", li_c["median"] <= 5.0),
+              (f"rho = {RHO:g} above the terminal multipliers of feasible solves",
+               max(nn_c["lam_max"], li_c["lam_max"]) < RHO)]
+    print("\n" + "\n".join(f"{'PASS' if ok else 'FAIL'}  {name}" for name, ok in checks))
+
+
+if __name__ == "__main__":
+    main()

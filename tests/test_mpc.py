@@ -1,0 +1,514 @@
+"""Tests of the economic MPC of eqs. (14)-(18) (tcu_lib.mpc) with the linear model and the NNARX.
+
+Models are real, with chosen parameters: the linear model of eq. (4) with the study's typical numbers, and an
+NNARX trained (seeded, 300 epochs) on PI data from the simulated plant. The checks are analytic values,
+independent routes (an independent QP solver, a linear program, CasADi's own derivatives, grid searches,
+filterpy run by hand, the models' own numpy/torch simulators) and the documented fallbacks.
+"""
+
+from __future__ import annotations
+
+import math
+
+import casadi as ca
+import numpy as np
+import pytest
+import torch
+from scipy.optimize import brentq, linprog
+
+from tcu_lib import dataset
+from tcu_lib.data import resample
+from tcu_lib.linear import LinearModel
+from tcu_lib.mpc import (
+    _OCP,
+    MPC,
+    RHO,
+    STATUS_CODES,
+    TERMINAL_TOL,
+    EquilibriumSolver,
+    Unreachable,
+    equilibrium,
+    largest_feasible_step,
+    stage_cost,
+)
+from tcu_lib.nnarx import NNARX, state_from_history, train
+from tcu_lib.plant import TCUPlant
+from tcu_lib.references import Steps
+from tcu_lib.simulate import run_closed_loop
+
+# all tests of this module on one xdist worker: the trained model and the built MPCs are shared fixtures
+pytestmark = pytest.mark.xdist_group("mpc")
+
+NP = 30  # horizon of the paper
+
+
+# ------------------------------------------------------------------------------------------------- models
+@pytest.fixture(scope="module")
+def lin() -> LinearModel:
+    """Eq. (4) with typical numbers of the water unit: 0.7 K per 6 s at full heating, -2 K at full cooling."""
+    return LinearModel(a=0.4, b_h=0.7, b_c=-2.0, Q=np.diag([1e-3, 1e-3]), R=0.01)
+
+
+@pytest.fixture(scope="module")
+def plant_data():
+    """PI closed-loop data from the simulated water unit (two 2400 s training runs, one 1800 s validation),
+    the gains and reference ranges of notebook 01."""
+    refs, val = dataset.identification_references(0, 2, 2400, 1800, 30.0, 80.0, 120.0, 600.0)
+    logs = dataset.collect("water", [*refs, val], dataset.experiment_seeds(0, 3), Kp=0.25, Ki=0.004)
+    return [resample(d) for d in logs[:2]], resample(logs[2])
+
+
+@pytest.fixture(scope="module")
+def nn(plant_data) -> NNARX:
+    """The paper's architecture (N = 8, 10 tanh neurons), 300 seeded epochs (~5 s): a rough but real model
+    (free-run validation RMSE about 1.4 K; steady duties of a few percent, as the plant's)."""
+    tr, va = plant_data
+    res = train(None, tr, va, max_epochs=300, seed=0, progress=False, input_bounds=(0.0, 1.0))
+    return res.model
+
+
+@pytest.fixture(scope="module")
+def nn_state(nn, plant_data) -> np.ndarray:
+    """A measured NNARX state (eq. 7) from the validation data, away from any steady state."""
+    return nn.initial_state(plant_data[1], 60).numpy()
+
+
+@pytest.fixture(scope="module")
+def mpc_nn(nn) -> MPC:
+    return MPC(nn)
+
+
+@pytest.fixture(scope="module")
+def mpc_lin(lin) -> MPC:
+    return MPC(lin)
+
+
+def rollout_nn(nn: NNARX, x0: np.ndarray, U: np.ndarray) -> np.ndarray:
+    """y_0..y_Np by the model's own torch simulator (independent of the CasADi export)."""
+    with torch.no_grad():
+        y = nn.simulate(torch.as_tensor(x0), torch.as_tensor(U)).numpy()[:, 0]
+    return np.concatenate([[x0[-3]], y])
+
+
+def rollout_lin(lin: LinearModel, x0: np.ndarray, U: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """Outputs y_0..y_Np and states by the model's numpy simulator."""
+    x, _ = lin.simulate(U, x0)
+    return x[:, 1], x
+
+
+# ------------------------------------------------------------------------------------- stage cost, eq. (14)
+def test_stage_cost_by_hand():
+    # (41 - 40)^2 + 50 (0.2 + 0) = 11; arrays broadcast
+    assert stage_cost(41.0, (0.2, 0.0), 40.0) == pytest.approx(11.0, abs=1e-12)
+    np.testing.assert_allclose(stage_cost(np.array([40.0, 42.0]), np.array([[0.0, 0.1], [0.0, 0.0]]), 40.0),
+                               [5.0, 4.0], atol=1e-12)
+
+
+# ---------------------------------------------------------------------------------- equilibrium, eq. (15)
+@pytest.mark.parametrize("r", [30.0, 55.0, 80.0])
+def test_linear_equilibrium_closed_form_and_full_nlp_agree(lin, r):
+    x, u, y = equilibrium(lin, r)
+    # eq. (4): any temperature is a steady state with u = 0, and l = 0 there, so x_eq = [r, r], u_eq = 0
+    np.testing.assert_array_equal(x, [r, r])
+    np.testing.assert_array_equal(u, [0.0, 0.0])
+    assert y == r
+    eq = EquilibriumSolver(lin, method="nlp").solve(r)
+    # IPOPT at tol 1e-12 (interior point: u stays ~1e-12 above its bound); 1e-6 K / 1e-6 are far above that
+    np.testing.assert_allclose(eq.x, [r, r], atol=1e-6)
+    np.testing.assert_allclose(eq.u, [0.0, 0.0], atol=1e-6)
+    assert eq.residual <= 1e-8 and eq.reachable
+
+
+@pytest.mark.parametrize("r", [35.0, 45.0, 60.0, 70.0])
+def test_nnarx_equilibrium_fixed_point_and_two_routes(nn, r):
+    eq = EquilibriumSolver(nn).solve(r)
+    assert eq.reachable and eq.method == "structured"
+    # x = f(x, u) by the model's own torch step (not the CasADi export the solver used); float64 round-off of
+    # one network evaluation is ~1e-13 K, so 1e-8 checks the solver's tol-1e-12 solution
+    with torch.no_grad():
+        x_next = nn.step(torch.as_tensor(eq.x), torch.as_tensor(eq.u)).numpy()
+    np.testing.assert_allclose(x_next, eq.x, atol=1e-8, rtol=0)
+    # the structure x_eq = [y; u; ...; y; u]
+    np.testing.assert_array_equal(eq.x, np.tile([eq.y, *eq.u], nn.N))
+    # the full-state NLP of eq. (15) (26 variables) reaches the same optimum
+    full = EquilibriumSolver(nn, method="nlp").solve(r)
+    assert full.cost == pytest.approx(eq.cost, rel=1e-9, abs=1e-9)
+    np.testing.assert_allclose(full.u, eq.u, atol=1e-6)
+    # economic offset: eq. (15) trades a little tracking for energy; the optimum has y within 1 K of r
+    assert abs(eq.y - r) < 1.0
+
+
+def test_nnarx_equilibrium_beats_a_grid_of_steady_states(nn):
+    """No steady state found by an independent root search on a grid of inputs has a lower stage cost."""
+    r = 55.0
+    eq = EquilibriumSolver(nn).solve(r)
+    grid = [(uh, 0.0) for uh in np.linspace(0, 0.3, 31)] + [(0.0, uc) for uc in np.linspace(0, 0.3, 31)] + [
+        (uh, uc) for uh in np.linspace(0.02, 0.2, 4) for uc in np.linspace(0.02, 0.2, 4)]
+    ys = np.linspace(r - 25.0, r + 25.0, 201)
+
+    def residual(y, u):  # eta([y; u; ...], u) - y by the torch model
+        with torch.no_grad():
+            x = torch.as_tensor(np.tile([y, *u], nn.N))
+            return float(nn.eta(x, torch.as_tensor(u, dtype=torch.float64))) - y
+
+    costs = []
+    for u in grid:
+        res = np.array([residual(y, u) for y in ys])
+        for i in np.flatnonzero(np.sign(res[:-1]) != np.sign(res[1:])):
+            y_ss = brentq(residual, ys[i], ys[i + 1], args=(u,), xtol=1e-12)
+            costs.append(float(stage_cost(y_ss, u, r)))
+    assert len(costs) > 20
+    # IPOPT's optimum is at least as good as every grid point (1e-9: the solvers' tolerance)
+    assert eq.cost <= min(costs) + 1e-9
+
+
+def test_unreachable_reference_is_reported(nn):
+    with pytest.raises(Unreachable, match="not reachable") as info:
+        equilibrium(nn, 200.0)
+    near = info.value.nearest
+    assert not near.reachable and near.gap > 1.0 and near.residual <= 1e-8
+    assert isinstance(info.value, ValueError)
+    # a reachable one does not raise, and its gap is 0 to the reachability tolerance
+    assert EquilibriumSolver(nn).solve(50.0).gap <= 1e-6
+
+
+# ---------------------------------------------------------------------------------------- OCP, eq. (16)
+@pytest.mark.parametrize("formulation", ["lifted", "multiple_shooting"])
+def test_nnarx_solution_terminal_bounds_and_model(nn, nn_state, formulation):
+    mpc = MPC(nn, formulation=formulation)
+    r = float(nn_state[-3]) + 4.0
+    sol = mpc.solve(nn_state, r)
+    assert sol.success and not sol.terminal_relaxed
+    assert sol.terminal_violation <= 1e-6  # terminal equality (16e)
+    assert np.all(sol.u_plan >= -1e-8) and np.all(sol.u_plan <= 1 + 1e-8)  # (16d)
+    # the last N inputs equal u_eq: the input entries of x_Np = x_eq
+    np.testing.assert_allclose(sol.u_plan[-nn.N:], np.tile(sol.u_eq, (nn.N, 1)), atol=1e-6)
+    # the plan obeys the model: the torch simulator from x gives y_plan (1e-6 K: IPOPT's constraint tol)
+    np.testing.assert_allclose(rollout_nn(nn, nn_state, sol.u_plan), sol.y_plan, atol=1e-6)
+    # the reported objective is eq. (16a) recomputed from the plan
+    J = float(np.sum(stage_cost(sol.y_plan[:-1], sol.u_plan, r)))
+    assert sol.objective == pytest.approx(J, rel=1e-9)
+    assert sol.penalty <= 1e-4 and sol.u_plan.shape == (NP, 2) and sol.y_plan.shape == (NP + 1,)
+
+
+@pytest.mark.parametrize("formulation", ["lifted", "multiple_shooting"])
+def test_linear_solution_terminal_bounds_and_model(lin, formulation):
+    mpc = MPC(lin, formulation=formulation)
+    x0, r = np.array([41.0, 40.0]), 46.0
+    sol = mpc.solve(x0, r)
+    assert sol.success and sol.terminal_violation <= 1e-6
+    assert np.all(sol.u_plan >= -1e-8) and np.all(sol.u_plan <= 1 + 1e-8)
+    y, x = rollout_lin(lin, x0, sol.u_plan)
+    np.testing.assert_allclose(y, sol.y_plan, atol=1e-8)
+    np.testing.assert_allclose(x[-1], [r, r], atol=1e-6)
+
+
+def test_formulations_agree_from_a_common_guess(nn, nn_state, lin):
+    """Same objective from the same initial guess: lifted vs the paper's multiple shooting (vs single)."""
+    # tight IPOPT tolerance so that the comparison measures the formulations, not the stopping test
+    cases = [(nn, nn_state, float(nn_state[-3]) + 3.0, ("lifted", "multiple_shooting", "single_shooting")),
+             (nn, nn_state, float(nn_state[-3]) - 2.0, ("lifted", "multiple_shooting")),
+             (nn, nn_state, float(nn_state[-3]) + 30.0, ("lifted", "multiple_shooting")),  # relaxed
+             (lin, np.array([42.0, 40.0]), 47.0, ("lifted", "multiple_shooting"))]
+    for model, x0, r, forms in cases:
+        mpcs = [MPC(model, formulation=f, tol=1e-10) for f in forms]
+        U = np.tile(mpcs[0].equilibrium(r).u, (NP, 1))
+        sols = [m.solve(x0, r, initial=U) for m in mpcs]
+        assert all(s.success for s in sols), [s.status for s in sols]
+        J = [s.nlp_objective for s in sols]
+        # 1e-6 relative (issue requirement); measured agreement is ~1e-14
+        assert max(J) - min(J) <= 1e-6 * abs(J[0]), (forms, J)
+        assert len({s.terminal_relaxed for s in sols}) == 1
+
+
+def test_hand_written_derivatives_equal_casadi(nn, mpc_nn):
+    """The matrix-form Jacobian and Lagrangian Hessian of the lifted NNARX problem equal CasADi's AD."""
+    ocp = _OCP(mpc_nn.m, NP, 50.0, "lifted", derivatives="casadi")
+    w, p = ocp.nlp["x"], ocp.nlp["p"]
+    lam_f, lam_g = ca.SX.sym("lam_f"), ca.SX.sym("lam_g", ocp.G.n)
+    L = lam_f * ocp.nlp["f"] + ca.dot(lam_g, ocp.nlp["g"])
+    ref = ca.Function("ref", [w, p, lam_f, lam_g],
+                      [ca.jacobian(ocp.nlp["g"], w), ca.triu(ca.hessian(L, w)[0])])
+    jac, hess = mpc_nn.ocp.options["jac_g"], mpc_nn.ocp.options["hess_lag"]
+    rng = np.random.default_rng(1)
+    eq = mpc_nn.equilibrium(50.0)
+    for _ in range(3):
+        wv = rng.uniform(0.0, 1.0, ocp.V.n)
+        wv[ocp.V.slices["Y"]] = rng.uniform(40.0, 60.0, NP)
+        pv = ocp.param(np.tile([rng.uniform(40, 60), 0.1, 0.0], nn.N), 52.0, eq.x, RHO, rng.uniform(0.5, 2.0))
+        lf, lg = rng.uniform(0.5, 2.0), rng.standard_normal(ocp.G.n) * 100.0
+        J_ref, H_ref = (np.array(ca.densify(v)) for v in ref(wv, pv, lf, lg))
+        g_fast, J_fast = jac(wv, pv)
+        H_fast = np.array(ca.densify(hess(wv, pv, lf, lg)))
+        # both are exact; they differ by the order of float64 sums: 1e-10 relative to the largest entry
+        np.testing.assert_allclose(np.array(ca.densify(J_fast)), J_ref, atol=1e-10 * np.abs(J_ref).max())
+        np.testing.assert_allclose(H_fast, H_ref, atol=1e-10 * np.abs(H_ref).max())
+        g_ref = np.array(ca.Function("g", [w, p], [ocp.nlp["g"]])(wv, pv)).ravel()
+        np.testing.assert_allclose(np.array(g_fast).ravel(), g_ref, atol=1e-10 * np.abs(g_ref).max())
+
+
+def condensed_qp(lin: LinearModel, x0: np.ndarray, r: float, Np: int, lam: float = 50.0):
+    """Eq. (16) with eq. (4) as a dense QP in u = [u_0; ...; u_{Np-1}], built by hand with numpy.
+
+    y_i = C A^i x0 + sum_{j<i} C A^{i-1-j} B u_j, so J = ||F x0 + G u - r||^2 + lam 1'u and the terminal
+    equality is A^Np x0 + T u = [r, r].
+    """
+    A, B, C = lin.A, lin.B, lin.C
+    F = np.vstack([C @ np.linalg.matrix_power(A, i) for i in range(Np)])
+    G = np.zeros((Np, 2 * Np))
+    for i in range(Np):
+        for j in range(i):
+            G[i, 2 * j:2 * j + 2] = (C @ np.linalg.matrix_power(A, i - 1 - j) @ B).ravel()
+    T = np.hstack([np.linalg.matrix_power(A, Np - 1 - j) @ B for j in range(Np)])
+    e = F @ x0 - r
+    H = 2.0 * G.T @ G
+    g = 2.0 * G.T @ e + lam
+    b = np.array([r, r]) - np.linalg.matrix_power(A, Np) @ x0
+    return H, g, T, b, float(e @ e)
+
+
+def test_linear_mpc_matches_an_independent_qp(lin):
+    """IPOPT on the condensed NLP vs HiGHS (active set) on the QP built by hand: same plan and cost."""
+    cases = ((np.array([41.0, 40.0]), 46.0), (np.array([55.0, 57.0]), 50.0), (np.array([43.0, 41.0]), 44.0))
+    for x0, r in cases:
+        H, g, T, b, c0 = condensed_qp(lin, x0, r, NP)
+        qp = ca.conic("qp", "highs", {"h": ca.DM(H).sparsity(), "a": ca.DM(T).sparsity()},
+                      {"highs": {"output_flag": False}, "error_on_fail": True})
+        ref = qp(h=H, g=g, a=T, lba=b, uba=b, lbx=0.0, ubx=1.0)
+        u_ref, J_ref = np.array(ref["x"]).ravel(), float(ref["cost"]) + c0
+        for form in ("lifted", "multiple_shooting"):
+            sol = MPC(lin, formulation=form, terminal="hard", tol=1e-10).solve(x0, r)
+            assert sol.success
+            # 1e-6 (issue requirement); measured 1e-12 in u, 1e-13 relative in J (active set vs IPOPT 1e-10)
+            assert sol.objective == pytest.approx(J_ref, rel=1e-6, abs=1e-6)
+            np.testing.assert_allclose(sol.u_plan.ravel(), u_ref, atol=1e-6)
+
+
+def test_exact_penalty_soft_equals_hard_when_feasible(nn, nn_state, lin):
+    lams = []
+    for model, x0, r in ((nn, nn_state, float(nn_state[-3]) + 5.0), (nn, nn_state, float(nn_state[-3]) - 5.0),
+                         (lin, np.array([40.0, 40.0]), 50.0), (lin, np.array([60.0, 60.0]), 45.0)):
+        mpc = MPC(model, tol=1e-10)
+        U = np.tile(mpc.equilibrium(r).u, (NP, 1))
+        soft = mpc.solve(x0, r, terminal="soft", initial=U)
+        hard = mpc.solve(x0, r, terminal="hard", initial=U)
+        assert soft.success and hard.success and not soft.terminal_relaxed
+        assert soft.objective == pytest.approx(hard.objective, rel=1e-6)
+        assert soft.penalty <= 1e-6 * soft.objective
+        lams.append(hard.lam_terminal)
+    # rho exceeds the terminal multipliers of the feasible problems by a wide margin (exactness condition)
+    assert max(lams) < RHO / 5, lams
+
+
+def test_large_step_soft_acts_hard_fails_then_recovers(lin):
+    """A weak heater (0.05 K per step): +5 K in 30 steps is infeasible; soft heats fully, hard falls back."""
+    weak = LinearModel(a=0.4, b_h=0.05, b_c=-2.0, Q=np.diag([1e-3, 1e-3]), R=0.01)
+    x0 = np.array([40.0, 40.0])
+    soft = MPC(weak).solve(x0, 45.0)
+    assert soft.success and soft.terminal_relaxed and soft.terminal_violation > 1.0
+    np.testing.assert_allclose(soft.u0, [1.0, 0.0], atol=1e-6)  # full heating toward the target
+    mpc = MPC(weak, terminal="hard")
+    hard = mpc.solve(x0, 45.0)
+    assert not hard.success and hard.status in ("Infeasible_Problem_Detected", "Restoration_Failed")
+    ok = mpc.solve(x0, 41.0)  # feasible: 0.05 K x 29 steps > 1 K
+    assert ok.success and ok.start == "cold" and np.all(np.isfinite(ok.u_plan))
+
+
+def test_largest_feasible_step_linear_equals_lp(lin, mpc_lin):
+    """Bisection on the hard problem's feasibility vs the exact LP max d s.t. x_Np = (T + d) [1, 1]."""
+    T = 40.0
+    A, B = lin.A, lin.B
+    Tm = np.hstack([np.linalg.matrix_power(A, NP - 1 - j) @ B for j in range(NP)])
+    for direction in (1, -1):
+        # variables (u, d): A^Np [T, T] + Tm u = (T + direction d) [1, 1]  <=>  Tm u - direction d 1 = 0
+        A_eq = np.hstack([Tm, -direction * np.ones((2, 1))])
+        res = linprog(np.r_[np.zeros(2 * NP), -1.0], A_eq=A_eq, b_eq=np.zeros(2),
+                      bounds=[(0, 1)] * (2 * NP) + [(0, None)], method="highs")
+        assert res.success
+        fs = largest_feasible_step(mpc_lin, T, direction, tol=0.01)
+        lo, hi = fs.bracket
+        # the LP optimum lies in the final bracket (1e-4 K: the TERMINAL_TOL feasibility threshold)
+        assert lo - 1e-4 <= res.x[-1] <= hi + 1e-4, (direction, res.x[-1], fs)
+    assert fs.evaluations > 5
+
+
+def test_largest_feasible_step_nnarx_brackets_feasibility(mpc_nn):
+    fs = largest_feasible_step(mpc_nn, 45.0, 1, tol=0.05)
+    lo, hi = fs.bracket
+    assert 0.5 < lo < 60.0 and hi - lo <= 0.05
+    x0 = mpc_nn.equilibrium(45.0).x
+    below = mpc_nn.solve(x0, 45.0 + lo - 0.5, terminal="hard", initial="cold")
+    above = mpc_nn.solve(x0, 45.0 + hi + 1.0, initial="cold")
+    assert below.success and below.terminal_violation <= TERMINAL_TOL
+    assert above.success and above.terminal_relaxed  # beyond the largest step the soft constraint acts
+
+
+# --------------------------------------------------------------------------------- closed-loop protocol
+def test_step_kalman_filter_timing_matches_filterpy_by_hand(lin):
+    """step(r, y_k): predict with the applied u_{k-1}, update with y_k, solve from x_{k|k}."""
+    mpc = MPC(lin)
+    kf = lin.kalman_filter(40.0)
+    ys = [40.0, 40.1, 40.5, 41.2, float("nan"), 42.9, 43.6]
+    u_prev = None
+    for k, y in enumerate(ys):
+        u = mpc.step(47.0, y)
+        if k == 3:
+            u = (0.5, 0.0)  # the loop kept another input (e.g. a budget overrun): the filter must use it
+            mpc.applied(u)
+        if u_prev is not None:
+            kf.predict(u=np.asarray(u_prev))
+        if math.isfinite(y):
+            kf.update(y)
+        # same filterpy operations in the same order: equal to round-off
+        np.testing.assert_allclose([mpc.info["x1_hat"], mpc.info["x2_hat"]], kf.x.ravel(), rtol=0, atol=1e-12)
+        np.testing.assert_allclose(mpc.last.x0, kf.x.ravel(), rtol=0, atol=1e-12)
+        u_prev = u
+        assert mpc.info["success"] == 1.0
+
+
+def test_step_nnarx_state_is_the_record_of_outputs_and_applied_inputs(nn):
+    mpc = MPC(nn)
+    ys = 40.0 + 0.1 * np.arange(12)
+    applied = []
+    for k, y in enumerate(ys):
+        u = mpc.step(44.0, y)
+        if k == 5:
+            u = (0.0, 0.0)
+            mpc.applied(u)
+        applied.append(u)
+        if k >= nn.N:
+            x_expected = state_from_history(ys[k - nn.N + 1:k + 1], np.array(applied[k - nn.N:k]))
+            np.testing.assert_array_equal(mpc.last.x0, x_expected)
+    assert mpc.info["success"] == 1.0 and all(isinstance(v, float) for v in mpc.info.values())
+
+
+def test_nonfinite_measurement_fallbacks(lin, nn):
+    # linear: the Kalman update is skipped, the estimate is the prediction x_{1|0} = A x_{0|0} + B u_0
+    mpc = MPC(lin)
+    u0 = mpc.step(45.0, 40.0)
+    x00 = mpc.last.x0.copy()
+    u = mpc.step(45.0, float("nan"))
+    assert mpc.event.startswith("nonfinite_measurement") and "Kalman update skipped" in mpc.event
+    np.testing.assert_allclose(mpc.last.x0, lin.A @ x00 + lin.B @ np.array(u0), rtol=0, atol=1e-12)
+    assert np.all(np.isfinite(u)) and mpc.info["success"] == 1.0
+    mpc.step(45.0, 40.3)
+    assert mpc.event == "" and mpc.info["success"] == 1.0
+    # NNARX: the lost sample is replaced by the one-step prediction eta(x_{k-1}, u_{k-1})
+    mpc = MPC(nn)
+    mpc.step(45.0, 40.0)
+    u_prev = np.array(mpc._u_prev)
+    x_prev = mpc.last.x0
+    mpc.step(45.0, float("inf"))
+    with torch.no_grad():
+        y_pred = float(nn.eta(torch.as_tensor(x_prev), torch.as_tensor(u_prev)))
+    assert "replaced by the one-step prediction" in mpc.event
+    assert mpc.last.x0[-3] == pytest.approx(y_pred, abs=1e-9)
+    mpc.step(45.0, 40.4)
+    assert mpc.info["success"] == 1.0 and mpc.event == ""
+    # no finite measurement yet: the safe input, no solve
+    fresh = MPC(lin)
+    assert fresh.step(45.0, float("nan")) == (0.0, 0.0)
+    assert "fallback: safe input" in fresh.event and fresh.info["fallback"] == 1.0
+
+
+def test_nonfinite_reference_uses_the_plan_tail_then_recovers(mpc_lin):
+    mpc_lin.reset()
+    mpc_lin.step(50.0, 40.0)
+    plan = mpc_lin.last.u_plan.copy()
+    u = mpc_lin.step(float("nan"), 40.2)
+    assert mpc_lin.event.startswith("nonfinite_reference")
+    assert "input 1 of the last successful plan" in mpc_lin.event
+    np.testing.assert_array_equal(u, plan[1])
+    assert mpc_lin.info["fallback"] == 1.0 and mpc_lin.info["status_code"] == STATUS_CODES["not_solved"]
+    u = mpc_lin.step(50.0, 40.5)
+    assert mpc_lin.info["success"] == 1.0 and mpc_lin.event == "" and np.all(np.isfinite(u))
+
+
+def test_solver_failure_falls_back_and_the_next_solve_starts_clean(lin):
+    """Hard terminal equality with an infeasible step (weak heater): IPOPT fails, the loop gets the plan's
+    tail, the warm start is dropped, and the next feasible solve succeeds from a cold start."""
+    weak = LinearModel(a=0.4, b_h=0.05, b_c=-2.0, Q=np.diag([1e-3, 1e-3]), R=0.01)
+    mpc = MPC(weak, terminal="hard")
+    u_ok = mpc.step(40.5, 40.0)
+    assert mpc.info["success"] == 1.0
+    plan = mpc.last.u_plan.copy()
+    u = mpc.step(46.0, 40.0)
+    assert "solver_failed" in mpc.event and "fallback: input 1" in mpc.event
+    np.testing.assert_array_equal(u, plan[1])
+    assert mpc.info["success"] == 0.0 and mpc.info["fallback"] == 1.0 and np.all(np.isfinite(u_ok))
+    mpc.step(40.5, 40.0)
+    assert mpc.info["success"] == 1.0 and mpc.last.start == "cold" and np.all(np.isfinite(mpc.last.u_plan))
+
+
+def test_nonfinite_state_and_model_output_then_clean_solve(mpc_nn, nn_state):
+    r = float(nn_state[-3]) + 2.0
+    mpc_nn.solve(nn_state, r)  # a warm start exists now
+    bad = mpc_nn.solve(np.full_like(nn_state, np.nan), r)
+    assert not bad.success and bad.status == "nonfinite_state" and np.all(np.isnan(bad.u0))
+    # a finite but absurd state: the stage cost overflows (1e400 K^2) before IPOPT is called
+    bad = mpc_nn.solve(np.full_like(nn_state, 1e200), r)
+    assert not bad.success and bad.status == "nonfinite_model_output" and bad.n_solves == 0
+    good = mpc_nn.solve(nn_state, r)
+    assert good.success and good.start == "cold" and np.all(np.isfinite(good.u_plan))
+    assert np.all(np.isfinite(good.y_plan)) and good.terminal_violation <= 1e-6
+
+
+def test_bad_reference_events_and_mpc_error(nn, mpc_lin):
+    mpc = MPC(nn)  # default r_range: the training output range
+    lo, hi = mpc.r_range
+    u = mpc.step(hi + 50.0, 45.0)
+    assert "reference_out_of_range" in mpc.event and mpc.info["r_used"] == hi and np.all(np.isfinite(u))
+    wide = MPC(nn, r_range=(0.0, 300.0))
+    u = wide.step(200.0, 45.0)
+    assert "unreachable_reference" in wide.event and wide.info["reachable"] == 0.0 and np.all(np.isfinite(u))
+    mpc_lin.reset()
+    u = mpc_lin.step("not a number", 40.0)
+    assert mpc_lin.event.startswith("mpc_error: ValueError") and u == (0.0, 0.0)
+
+
+@pytest.mark.parametrize("which", ["linear", "nnarx"])
+def test_closed_loop_on_the_plant_stays_in_bounds(which, lin, nn):
+    """Five minutes on the simulated TCU with a reference step; the loop never sees an exception."""
+    mpc = MPC(lin if which == "linear" else nn)
+    ref = Steps((0.0, 60.0), (45.0, 49.0), 300.0)
+    log = run_closed_loop(TCUPlant(seed=3, T0=45.0), mpc, ref, 300, delay="measured")
+    assert len(log) == 300
+    assert not log.event.str.contains("controller_error|mpc_error").any()
+    u = log[["u_heat", "u_cool"]].to_numpy()
+    assert u.min() >= 0.0 and u.max() <= 1.0
+    ticks = log[log.t % 6 == 0]
+    assert ticks.success.eq(1.0).all() and np.isfinite(log.T_feed).all()
+    # it tracks: within 1.5 K of the reference over the last minute (the NNARX is trained only briefly)
+    assert abs(log.T_feed.iloc[-60:].mean() - 49.0) < 1.5
+
+
+# --------------------------------------------------------------------------------------------- bad input
+def test_bad_arguments(lin, nn, mpc_lin):
+    with pytest.raises(ValueError, match="model must be"):
+        MPC("model")
+    with pytest.raises(ValueError, match="horizon must be an integer"):
+        MPC(lin, horizon=0)
+    with pytest.raises(ValueError, match="horizon must be >= N"):
+        MPC(nn, horizon=4)
+    with pytest.raises(ValueError, match="formulation must be one of"):
+        MPC(lin, formulation="collocation")
+    with pytest.raises(ValueError, match="terminal must be"):
+        MPC(lin, terminal="loose")
+    with pytest.raises(ValueError, match="r_range"):
+        MPC(lin, r_range=(50.0, 40.0))
+    with pytest.raises(ValueError, match="rho"):
+        MPC(lin, rho=-1.0)
+    with pytest.raises(ValueError, match="u_init"):
+        MPC(lin, u_init=(2.0, 0.0))
+    with pytest.raises(ValueError, match=r"x must be the model state of shape \(2,\)"):
+        mpc_lin.solve([40.0, 40.0, 40.0], 45.0)
+    with pytest.raises(ValueError, match="initial must be"):
+        mpc_lin.solve([40.0, 40.0], 45.0, initial="warm")
+    with pytest.raises(ValueError, match="initial must be a finite"):
+        mpc_lin.solve([40.0, 40.0], 45.0, initial=np.zeros((3, 2)))
+    with pytest.raises(ValueError, match="r: expected a finite number"):
+        equilibrium(lin, float("nan"))
+    with pytest.raises(ValueError, match="method must be"):
+        EquilibriumSolver(lin, method="newton")
+    with pytest.raises(ValueError, match="direction must be"):
+        largest_feasible_step(mpc_lin, 40.0, 0)
