@@ -16,7 +16,7 @@ export OPENBLAS_NUM_THREADS := 1
 export MKL_NUM_THREADS := 1
 export PYTHONHASHSEED := 0
 
-.PHONY: help env lock paper test lab clean
+.PHONY: help env lock paper test refs bench lab clean
 
 help: ## List the targets
 	@echo "TCU study: learning-based MPC of a temperature control unit"
@@ -45,6 +45,12 @@ paper: env ## Run the whole study: notebooks 01.. in order into build/, outputs 
 
 test: env ## Run the tests, including every notebook in quick mode (outputs to a temporary folder)
 	$(BIN)/python -m pytest -n 2 --dist loadfile
+
+refs: env ## Regenerate the stored reference trajectories of tests/reference (after an intended change)
+	$(BIN)/python tests/reference/make_reference.py
+
+bench: env ## Run the speed benchmarks (tables and ratios; no assertions)
+	@for b in benchmarks/bench_*.py; do echo "==> $$b"; $(BIN)/python $$b; done
 
 lab: env ## Start JupyterLab on 127.0.0.1:8888
 	$(BIN)/jupyter lab --no-browser --ip 127.0.0.1 --port 8888 $$( [ "$$(id -u)" = 0 ] && echo --allow-root )

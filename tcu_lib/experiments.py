@@ -230,3 +230,37 @@ def delay_markdown(table: pd.DataFrame) -> str:
     for r in table.itertuples():
         lines.append(f"| {r.delay_s} | {r.tracking:.2f} | {r.energy:.2f} | {r.total:.2f} |")
     return "\n".join(lines)
+
+
+#: The paper's ordering (Table 1): which controller has the lowest cost of each kind.
+PAPER_ORDER = {"tracking": "PI", "energy": "NN-MPC", "total": "NN-MPC"}
+
+
+def ordering_verdict(table: pd.DataFrame) -> str:
+    """One sentence per cost: which controller is lowest here, and whether the paper's ordering holds."""
+    low = {c: table.loc[table[c].idxmin(), "controller"] for c in PAPER_ORDER}
+    return " ".join(f"Lowest {c}: {low[c]} (paper: {PAPER_ORDER[c]}; "
+                    f"{'holds' if low[c] == PAPER_ORDER[c] else 'does not hold'})." for c in PAPER_ORDER)
+
+
+def readme_block(table: pd.DataFrame, summary: pd.DataFrame, delay_table: pd.DataFrame, seed: int,
+                 window: tuple[float, float]) -> str:
+    """The README's results section, written by notebook 05 from the run's numbers."""
+    per = lambda col: ", ".join(f"{r.controller} {getattr(r, col)}" for r in table.itertuples())
+    n_seeds = int(summary["seeds"].max())
+    return ("### Table 1 on the simulated TCU\n\n" + to_markdown(table) + "\n" + ordering_verdict(table) +
+            f" Plant seed {seed}; costs averaged over [{window[0]:g}, {window[1]:g}) min; fallbacks: "
+            f"{per('fallbacks')}; budget overruns: {per('budget_overruns')}; any solve near the budget: "
+            f"{'yes' if table.near_budget.any() else 'no'}.\n\n"
+            f"Over {n_seeds} plant seeds (mean cost, and mean paired difference to PI; wins = seeds on which "
+            "the controller beat PI):\n\n" + summary_markdown(summary) + "\n\n"
+            f"NN-MPC with other computation delays (seed {seed}):\n\n" + delay_markdown(delay_table) + "\n\n"
+            + delay_verdict(table, delay_table) + "\n")
+
+
+def delay_verdict(table: pd.DataFrame, delay_table: pd.DataFrame) -> str:
+    """How the NN-MPC's total cost at each delay compares with the PI's (from the run's numbers)."""
+    pi_total = float(table.loc[table.controller == "PI", "total"].iloc[0])
+    parts = [f"{r.delay_s} s: {r.total:.2f} ({'below' if r.total < pi_total else 'above'} PI's "
+             f"{pi_total:.2f})" for r in delay_table.itertuples()]
+    return "NN-MPC total cost by delay: " + "; ".join(parts) + "."

@@ -130,6 +130,8 @@ HORIZON = 30
 PERIOD_S = 6
 #: Weight rho of the exact l1 penalty on the terminal slacks [K^2 per K]; see the module notes.
 RHO = 1.0e4
+#: Analog inputs closer than this to 0 or 1 are snapped to the bound before they reach the modulator.
+INPUT_SNAP = 1e-7
 #: Input applied when no better fallback exists: heater and cooling valve off.
 SAFE_INPUT = (0.0, 0.0)
 #: The terminal equality counts as satisfied when max |x_Np - x_eq| is at most this [K, or input units].
@@ -771,6 +773,17 @@ def _lifted_hessian(m: _Model, ocp: _OCP) -> ca.Function:
                        ["hess:gamma:x:x"])
 
 
+def snap_inputs(u) -> np.ndarray:
+    """Clip to [0, 1] and set inputs within :data:`INPUT_SNAP` of a bound to the bound.
+
+    IPOPT's interior point leaves "off" inputs at about 1e-9 rather than 0; the delta modulator (eq. 1) would
+    turn the first such value into a full 1 s actuator pulse. :meth:`MPC.step` applies this to every input it
+    returns (solution or fallback); the solutions themselves are left as IPOPT returned them.
+    """
+    u = np.clip(np.asarray(u, dtype=float), 0.0, 1.0)
+    return np.where(u < INPUT_SNAP, 0.0, np.where(u > 1.0 - INPUT_SNAP, 1.0, u))
+
+
 @dataclass
 class MPCSolution:
     r"""Result of one solve of eq. (16) (:meth:`MPC.solve`).
@@ -1247,7 +1260,7 @@ class MPC:
         fallback = u is None
         if fallback:
             u = self._fallback(events)
-        u = np.clip(np.asarray(u, dtype=float), 0.0, 1.0)
+        u = snap_inputs(u)
         self._u_prev = u.copy()  # the input of this tick, unless the loop says otherwise via applied()
         if sol is not None:
             info.update(ipopt_time=sol.solve_time, iterations=float(sol.iterations), objective=sol.objective,

@@ -29,6 +29,7 @@ from tcu_lib.mpc import (
     Unreachable,
     equilibrium,
     largest_feasible_step,
+    snap_inputs,
     stage_cost,
 )
 from tcu_lib.nnarx import NNARX, state_from_history, train
@@ -418,7 +419,7 @@ def test_nonfinite_reference_uses_the_plan_tail_then_recovers(mpc_lin):
     u = mpc_lin.step(float("nan"), 40.2)
     assert mpc_lin.event.startswith("nonfinite_reference")
     assert "input 1 of the last successful plan" in mpc_lin.event
-    np.testing.assert_array_equal(u, plan[1])
+    np.testing.assert_array_equal(u, snap_inputs(plan[1]))
     assert mpc_lin.info["fallback"] == 1.0 and mpc_lin.info["status_code"] == STATUS_CODES["not_solved"]
     u = mpc_lin.step(50.0, 40.5)
     assert mpc_lin.info["success"] == 1.0 and mpc_lin.event == "" and np.all(np.isfinite(u))
@@ -434,7 +435,7 @@ def test_solver_failure_falls_back_and_the_next_solve_starts_clean(lin):
     plan = mpc.last.u_plan.copy()
     u = mpc.step(46.0, 40.0)
     assert "solver_failed" in mpc.event and "fallback: input 1" in mpc.event
-    np.testing.assert_array_equal(u, plan[1])
+    np.testing.assert_array_equal(u, snap_inputs(plan[1]))
     assert mpc.info["success"] == 0.0 and mpc.info["fallback"] == 1.0 and np.all(np.isfinite(u_ok))
     mpc.step(40.5, 40.0)
     assert mpc.info["success"] == 1.0 and mpc.last.start == "cold" and np.all(np.isfinite(mpc.last.u_plan))

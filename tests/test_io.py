@@ -1,0 +1,46 @@
+"""Atomic writes: complete files or none, usual permissions, byte-stable JSON."""
+
+import os
+import stat
+
+import pandas as pd
+import pytest
+
+from tcu_lib import io
+
+
+def test_atomic_write_leaves_no_partial_file_on_error(tmp_path):
+    target = tmp_path / "out.txt"
+    target.write_text("old")
+    with pytest.raises(RuntimeError, match="boom"):
+        with io.atomic_write(target) as f:
+            f.write("half of the new content")
+            raise RuntimeError("boom")
+    assert target.read_text() == "old"
+    assert [p.name for p in tmp_path.iterdir()] == ["out.txt"]  # no temporary file left
+
+
+def test_written_files_get_the_usual_permissions(tmp_path):
+    path = io.write_text(tmp_path / "a.txt", "x")
+    umask = os.umask(0)
+    os.umask(umask)
+    assert stat.S_IMODE(path.stat().st_mode) == 0o666 & ~umask
+
+
+def test_json_and_csv_are_byte_stable(tmp_path):
+    a = io.write_json(tmp_path / "a.json", {"b": 1.5, "a": [1, 2]})
+    b = io.write_json(tmp_path / "b.json", {"a": [1, 2], "b": 1.5})
+    assert a.read_bytes() == b.read_bytes()
+    with pytest.raises(ValueError):
+        io.write_json(tmp_path / "c.json", {"x": float("nan")})
+    df = pd.DataFrame({"x": [0.1, 2.0 / 3.0]})
+    c1 = io.write_csv(tmp_path / "c1.csv", df).read_bytes()
+    c2 = io.write_csv(tmp_path / "c2.csv", df.copy()).read_bytes()
+    assert c1 == c2 and c1.startswith(b"x\n")
+    assert io.sha256_file(tmp_path / "c1.csv") == io.sha256_file(tmp_path / "c2.csv")
+
+
+def test_bad_mode():
+    with pytest.raises(ValueError, match="mode must be 'w' or 'wb'"):
+        with io.atomic_write("/tmp/x", mode="a"):
+            pass
