@@ -73,6 +73,11 @@ def costs(log: pd.DataFrame, lam: float = 50.0, t0_min: float = 10.0, t_end_min:
     return {"tracking": tracking, "energy": energy, "total": tracking + energy, "n": int(sel.sum())}
 
 
+#: Event texts (tcu_lib.simulate, tcu_lib.mpc, tcu_lib.pi) that mean the controller did not apply a fresh,
+#: successful solution: a fallback input, a discarded or failed solve, or a lost measurement.
+FALLBACK_PATTERN = "fallback|controller_error|budget_overrun|solver_failed|mpc_error|nonfinite|state_reset"
+
+
 def solver_statistics(log: pd.DataFrame, budget_s: float = 3.0, near_fraction: float = 0.5) -> dict:
     """Per-controller solver statistics of a closed-loop log (MPC logs carry ``solve_time`` per tick).
 
@@ -80,12 +85,12 @@ def solver_statistics(log: pd.DataFrame, budget_s: float = 3.0, near_fraction: f
     -------
     dict
         ``solves``, ``median_solve_ms``, ``p90_solve_ms``, ``max_solve_ms`` (NaN without solve times),
-        ``fallbacks`` (ticks whose event names a fallback or controller error), ``budget_overruns``, and
+        ``fallbacks`` (ticks whose event matches :data:`FALLBACK_PATTERN`), ``budget_overruns``, and
         ``near_budget`` (True if any solve took more than ``near_fraction`` of the budget).
     """
     ev = log["event"].fillna("").astype(str) if "event" in log else pd.Series([""] * len(log))
     st = log["solve_time"].dropna().to_numpy(dtype=float) if "solve_time" in log else np.array([])
-    fallback = ev.str.contains("fallback|controller_error", regex=True)
+    fallback = ev.str.contains(FALLBACK_PATTERN, regex=True)
     overrun = ev.str.contains("budget_overrun")
     out = {"solves": int(st.size),
            "median_solve_ms": float(np.median(st) * 1e3) if st.size else float("nan"),

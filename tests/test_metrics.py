@@ -49,6 +49,7 @@ def test_solver_statistics():
                         "event": ["", "", "mpc fallback: kept previous input", "budget_overrun: 2.0 s"]})
     s = solver_statistics(log, budget_s=3.0)
     assert s["solves"] == 3 and s["median_solve_ms"] == pytest.approx(30.0) and s["max_solve_ms"] == 2000.0
-    assert s["fallbacks"] == 1 and s["budget_overruns"] == 1 and s["near_budget"] is True
+    # a budget overrun keeps the previous input, so it counts as a fallback too
+    assert s["fallbacks"] == 2 and s["budget_overruns"] == 1 and s["near_budget"] is True
     pi = solver_statistics(pd.DataFrame({"event": ["", "pi:saturated"]}))
     assert pi["solves"] == 0 and np.isnan(pi["median_solve_ms"]) and pi["near_budget"] is False
