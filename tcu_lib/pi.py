@@ -118,6 +118,7 @@ class PIController:
 
         # e_k = r_k - y_k
         e = r - y
+        self._integral_before = self.integral  # restored by applied() if this output is not applied
         # candidate of eq. (2) with the new error included: u = Kp e_k + Ki (S_{k-1} + e_k)
         u_candidate = self.Kp * e + self.Ki * (self.integral + e)
         # anti-windup (class Notes): integrate unless saturated with the error pushing further out
@@ -137,6 +138,16 @@ class PIController:
         self.event = "pi:saturated" if abs(u_pi) > 1.0 else ""
         self.info = {"pi_integral": self.integral, "u_pi": u_pi}
         return self._u
+
+    def applied(self, u) -> None:
+        """The closed loop reports the input it keeps (tcu_lib.simulate protocol).
+
+        If the loop discarded this step's output (a real-time budget overrun, or an injected solver fault),
+        the error of this step is taken out of the sum again: like the anti-windup rule, the sum is not
+        updated while the controller's output does not reach the actuators, so it cannot wind up.
+        """
+        if tuple(float(v) for v in u) != tuple(self._u):
+            self.integral = getattr(self, "_integral_before", self.integral)
 
     def __repr__(self) -> str:
         return f"PIController(Kp={self.Kp!r}, Ki={self.Ki!r}, dt={self.period_s!r})"

@@ -41,11 +41,13 @@ class Steps:
         if len(t) == 0 or len(t) != len(v):
             raise ValueError(f"Steps: times and levels must be non-empty and of equal length, got {len(t)} "
                              f"and {len(v)}")
-        if t[0] != 0.0 or np.any(np.diff(t) <= 0):
-            raise ValueError("Steps: times must start at 0 and increase strictly")
+        if not np.all(np.isfinite(t)) or t[0] != 0.0 or np.any(np.diff(t) <= 0):
+            raise ValueError(f"Steps: times must be finite, start at 0 and increase, got {t.tolist()}")
         if not np.all(np.isfinite(v)):
             raise ValueError("Steps: levels must be finite")
-        if not (np.isfinite(self.duration) and self.duration > t[-1]):
+        if not np.isfinite(self.duration):
+            raise ValueError(f"Steps: duration must be finite, got {self.duration}")
+        if not self.duration > t[-1]:
             raise ValueError(f"Steps: duration {self.duration} must exceed the last step time {t[-1]}")
         object.__setattr__(self, "times", tuple(float(x) for x in t))
         object.__setattr__(self, "levels", tuple(float(x) for x in v))

@@ -148,11 +148,14 @@ def run_closed_loop(plant, controller, reference: Callable[[float], float] | Seq
                 u_new, failed = keep, True
                 events.append(f"controller_error: {type(exc).__name__}: {exc}; previous input kept")
             elapsed = clock() - t0
-            info = dict(getattr(controller, "info", {}) or {})
-            solve_time = float(info.get("solve_time", elapsed))  # logged only if the controller reports it
-            ev = getattr(controller, "event", "")
-            if ev:
-                events.append(ev)
+            if injected == "failure":  # the controller was not called: nothing of it to log
+                info, solve_time = {}, elapsed
+            else:
+                info = dict(getattr(controller, "info", {}) or {})
+                solve_time = float(info.get("solve_time", elapsed))  # logged only if reported
+                ev = getattr(controller, "event", "")
+                if ev:
+                    events.append(ev)
             if not failed and injected == "timeout":
                 events.append("budget_overrun: injected solver timeout (fault), previous input kept")
                 u_new = keep

@@ -121,7 +121,7 @@ def test_results_table_by_hand_and_against_metrics(logs):
         else:
             assert got == (paper["tracking"], paper["energy"], paper["total"])
     by = table.set_index("controller")
-    assert by.fallbacks.tolist() == [0, 1, 0, 0]
+    assert by.fallbacks.tolist() == [0, 2, 0, 0]  # the fallback event and the overrun (previous input kept)
     assert by.budget_overruns.tolist() == [0, 1, 0, 0]
     # near_budget: any solve > 0.5 x 3 s; 3.5 s is, exactly 1.5 s is not, no solve times is not
     assert by.near_budget.tolist() == [False, True, False, False]

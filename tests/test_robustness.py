@@ -1,4 +1,4 @@
-"""Robustness of the study's public API (project issue 7): faults in the closed loop, bad input, killed writes.
+"""Robustness of the public API (project issue 7): faults in the closed loop, bad input, killed writes.
 
 1. **Fault matrix.** Every fault kind of :data:`tcu_lib.faults.KINDS` with every controller of Table 1 (PI,
    linear MPC, NN-MPC on the small test models of ``tests/reference``), one short closed loop each
@@ -65,9 +65,9 @@ class Scenario:
 
 
 #: 11 minutes: the fault holds 3 minutes (120-300 s), the reference steps by 6 K at 420 s, and tracking is
-#: judged over the last 2 minutes (540-660 s). The worst fault, a +20 K sensor spike, drives the true
-#: temperature down to 30 degC; back at 50 degC by about 440 s, the step settles by about 540 s (measured:
-#: the spike runs peak at 0.3 K RMS in the window).
+#: judged over the last 2 minutes (540-660 s). The worst fault for recovery, a +20 K sensor spike, makes the
+#: controllers cool the true temperature down to 30 degC; from 300 s they heat at full power and reach the
+#: new 56 degC level by about 520 s.
 DEFAULT = Scenario(Steps((0.0, 420.0), (50.0, 56.0), 660.0), (120, 300), (540.0, 660.0))
 #: reference_unreachable (150 degC) needs 8 minutes to drive the tank to the 90 degC interlock (the heater
 #: warms the loop at about 7 K/min; the PI and linear MPC trip it at about 456 s), then 4 minutes to cool back
@@ -77,9 +77,10 @@ UNREACHABLE = Scenario(Steps((0.0, 840.0), (50.0, 56.0), 1080.0), (120, 600), (9
 #: RMS of the true tracking error |T_feed_true - r| over the recovery window [K]. Without faults the three
 #: controllers reach 0.16-0.19 K there (seed 0), made of the sensor's calibration bias (which every controller
 #: tracks as if it were true: IEC 60751 class A, |b| <= 0.15 K + 0.002 |T| = 0.26 K at 56 degC), the 0.1 K
-#: reading resolution, eq. (15)'s economic offset and model error. 1 K is four times that plus the full bias
-#: band, and far below the 6 K step and the 20-100 K the faults push the loop off: a controller left in a
-#: fallback, with a stale reference, Kalman state or wound-up integral would miss it.
+#: reading resolution, eq. (15)'s economic offset and model error; after the faults at most 0.44 K (the PI
+#: after solver_timeout, whose integral winds up while its output is discarded). 1 K is five times the
+#: no-fault value and far below the 6 K step and the 20-100 K the faults push the loop off: a controller left
+#: in a fallback or with a stale reference, Kalman state or integral of several K would miss it.
 RECOVERY_RMS_K = 1.0
 
 #: Events that mean the controller itself failed (tcu_lib.simulate, tcu_lib.mpc).
@@ -97,7 +98,7 @@ def interlock_margin(p=WATER) -> float:
                C_{tank} = V_{heater} \rho c + C_{heater,metal}, \quad P_{max} = P_h (1 + 5\sigma_{mains})^2
 
     All of it is put into the tank (advection to the cooler loop ignored), so the bound is conservative: the
-    runs below overshoot by 0.18 K.
+    runs below overshoot by at most 0.18 K.
     """
     P_max = p.P_h * (1.0 + 5.0 * p.mains_sigma) ** 2  # [W], mains drift at 5 sigma
     C_tank = p.V_heater * 1e-3 * p.rho_f * p.c_f0 + p.C_heater_metal  # [J/K]
@@ -110,7 +111,8 @@ def handled_events(kind: str, name: str) -> str | None:
     return {
         "sensor_dropout": "nonfinite_measurement" if mpc else "pi:nonfinite_measurement",
         "solver_timeout": r"budget_overrun: injected solver timeout \(fault\), previous input kept",
-        "solver_failure": r"controller_error: RuntimeError: injected solver failure \(fault\); previous input kept",
+        "solver_failure": r"controller_error: RuntimeError: injected solver failure \(fault\); "
+                          r"previous input kept",
         # the PI saturates; the NN-MPC clips r into its training range; the linear model (eq. 4, no losses)
         # has every temperature as a steady state, so 150 degC looks reachable and the terminal constraint
         # relaxes (the step is far beyond the horizon)
@@ -119,29 +121,17 @@ def handled_events(kind: str, name: str) -> str | None:
     }.get(kind)
 
 
-@pytest.fixture(scope="module")
-def fault_logs(models):
-    """Cache of fault runs by (kind, controller), so each closed loop runs once per module."""
-    cache: dict[tuple[str, str], pd.DataFrame] = {}
-
-    def get(kind: str, name: str) -> tuple[Scenario, pd.DataFrame]:
-        sc = UNREACHABLE if kind == "reference_unreachable" else DEFAULT
-        if (kind, name) not in cache:
-            fault = Fault(kind, *sc.fault_s)  # the kind's default magnitude (150 degC for the reference)
-            cache[kind, name] = experiments.run(fresh_controller(models, name), sc.profile, SEED, faults=[fault])
-        return sc, cache[kind, name]
-
-    return get
-
-
 MATRIX = [(k, c) for k in KINDS for c in experiments.CONTROLLERS]
 
 
 @pytest.mark.parametrize(("kind", "name"), MATRIX, ids=[f"{k}-{c.replace(' ', '_')}" for k, c in MATRIX])
-def test_fault_matrix(fault_logs, kind, name):
-    sc, log = fault_logs(kind, name)
+def test_fault_matrix(models, kind, name):
+    sc = UNREACHABLE if kind == "reference_unreachable" else DEFAULT
+    fault = Fault(kind, *sc.fault_s)  # the kind's default magnitude (150 degC for the reference)
+    ctrl = fresh_controller(models, name)
+    log = experiments.run(ctrl, sc.profile, SEED, faults=[fault])
     start, end = sc.fault_s
-    period = 1 if name == "PI" else 6  # controller ticks: PI every second, MPC every 6 s
+    period = int(ctrl.period_s)  # controller ticks: PI every second, MPC every 6 s
     during = (log.t >= start) & (log.t < end)
     ticks = (log.t % period == 0) & during
 
@@ -189,7 +179,7 @@ def test_fault_matrix(fault_logs, kind, name):
     if kind == "reference_unreachable":
         assert (log.r[during] == KINDS[kind]).all()
         if name == "NN-MPC":  # r clipped to the top of its training range, below the interlock
-            assert "clipped to" in log.event[ticks].iloc[0]
+            assert (log.r_used[ticks] == ctrl.r_range[1]).all() and ctrl.r_range[1] < WATER.T_max
         else:  # the PI and linear MPC chase 150 degC: the interlock must have tripped and held
             assert log.interlock.max() == 1.0
 
@@ -204,11 +194,9 @@ def test_fault_matrix(fault_logs, kind, name):
         assert (log.success[mpc_ticks] == 1.0).all()
 
 
-@pytest.mark.xfail(strict=True, reason=(
-    "tcu_lib.simulate.run_closed_loop: on an injected solver_failure tick the controller is not called, but "
-    "the loop still logs controller.info and controller.event of its previous call (a stale success = 1, "
-    "solve_time, and e.g. 'nonfinite_measurement: y = nan' while the sensor reads again)"))
 def test_injected_failure_ticks_do_not_log_the_previous_calls_info(models):
+    # on an injected solver_failure tick the controller is not called: the loop must not log the info and
+    # event of its previous call (a stale success = 1, or 'nonfinite_measurement' while the sensor reads)
     faults = [Fault("sensor_dropout", 120, 200), Fault("solver_failure", 150, 300)]
     log = experiments.run(fresh_controller(models, "Linear MPC"), Steps((0.0,), (50.0,), 360.0), SEED,
                           faults=faults)
@@ -264,7 +252,7 @@ def test_model_file_truncated_at_any_byte(tmp_path, loader, file):
 # ---- references -----------------------------------------------------------------------------------------
 @pytest.mark.parametrize("name", experiments.CONTROLLERS)
 def test_nan_in_the_reference_sequence(models, name):
-    """A reference sequence with 30 s of NaN: the loop runs on; the PI holds, the MPC names it and falls back."""
+    """30 s of NaN in the reference: the loop runs on; the PI holds, the MPC names it and falls back."""
     r = np.full(240, 50.0)
     r[60:90] = np.nan
     ctrl = fresh_controller(models, name)
@@ -304,7 +292,7 @@ def test_mpc_step_with_a_reference_out_of_range(models):
     assert mpc.event.startswith("reference_out_of_range: r = -50 outside [30, 80], clipped to 30")
     assert mpc.info["r_used"] == 30.0 and all(0.0 <= v <= 1.0 for v in u)
     mpc = MPC(nnarx)  # default range: the outputs of its training data
-    lo, hi = mpc.r_range
+    hi = mpc.r_range[1]
     u = mpc.step(1e6, 50.0)
     assert "reference_out_of_range: r = 1e+06 outside" in mpc.event and mpc.info["r_used"] == hi
     assert all(0.0 <= v <= 1.0 for v in u)
@@ -316,10 +304,8 @@ def test_steps_with_nonfinite_levels(levels):
         Steps((0.0, 60.0), levels, 120.0)
 
 
-@pytest.mark.xfail(strict=True, reason=(
-    "tcu_lib.references.Steps accepts a NaN step time between finite ones (np.diff(t) <= 0 is False for "
-    "NaN), and r(t) then silently skips that level: Steps((0, nan, 50), (1, 2, 3), 100)(20) == 1"))
 def test_steps_with_a_nonfinite_time():
+    # np.diff(t) <= 0 is False for NaN: without an explicit check r(t) would silently skip a level
     with pytest.raises(ValueError, match="Steps: times"):
         Steps((0.0, math.nan, 50.0), (1.0, 2.0, 3.0), 100.0)
 
@@ -355,7 +341,7 @@ def test_run_closed_loop_rejects_bad_budget_and_delay(kwargs, match):
     ("01_data_collection_pi", {"n_train": -1}, r"parameter n_train=-1: expected a positive integer"),
     ("02_linear_model_mle", {"burn_in": 0}, r"parameter burn_in=0: expected a positive integer"),
     ("05_experiments", {"horizon": 0}, r"parameter horizon=0: expected a positive integer"),
-])
+], ids=["01-n_train", "02-burn_in", "05-horizon"])
 def test_notebook_rejects_an_invalid_parameter(tmp_path, notebook, bad, match):
     nb = paths.ROOT / "notebooks" / f"{notebook}.ipynb"
     folders = {name: str(tmp_path / name.removesuffix("_dir"))
@@ -439,3 +425,14 @@ def test_load_dataset_refuses_changed_files_and_a_missing_manifest(tmp_path, pi_
     with pytest.raises(FileNotFoundError, match=r"manifest\.json not found: run notebook "
                                                 r"01_data_collection_pi first"):
         dataset.load_dataset(folder)
+
+
+def test_pi_does_not_wind_up_while_its_output_is_discarded():
+    # Under a solver_timeout fault the loop discards the PI's output; applied() takes the error out of the
+    # sum again, so the integral after the fault is the one it had before (no windup, no overshoot).
+    profile = Steps((0.0, 60.0), (50.0, 56.0), 400.0)
+    pi = PIController(Kp=0.4, Ki=0.002)
+    log = experiments.run(pi, profile, SEED, faults=[Fault("solver_timeout", 60, 300)])
+    before = log.pi_integral.iloc[59]
+    during = log.pi_integral.iloc[60:300]
+    assert np.allclose(during, before), "the PI integrated errors whose output never reached the plant"
