@@ -26,7 +26,8 @@ def _hold_at(params: TCUParams, T: float, seconds: int = 600) -> TCUPlant:
 def rate_at(params: TCUParams, T: float, heat: int, cool: int, approach_K: float = 15.0) -> float:
     """Rate of the true feed temperature [K/min] as a full-power ramp passes ``T``.
 
-    The loop is first held ``approach_K`` below ``T`` (heating) or above it (cooling), then the binary
+    The loop is first held ``approach_K`` below ``T`` (heating) or above it (cooling; at most up to the
+    interlock's release temperature), then the binary
     inputs are held until the feed temperature crosses ``T``; the rate is the slope of a least-squares line
     through the 21 s around the crossing. By then the ramp has run for a minute or more, so every node of the
     loop moves at about the same rate (compare :func:`tcu_lib.plant.full_power_rates`, the analytic rate of
@@ -35,7 +36,11 @@ def rate_at(params: TCUParams, T: float, heat: int, cool: int, approach_K: float
     if heat == cool:
         raise ValueError("rate_at: give exactly one of heat=1 (full heating) or cool=1 (full cooling)")
     direction = 1.0 if heat else -1.0
-    plant = _hold_at(params, T - direction * approach_K)
+    start = T - direction * approach_K
+    if direction < 0:
+        # the unit cannot hold a temperature above its interlock: approach from just below the limit
+        start = min(start, params.T_max - params.T_hyst)
+    plant = _hold_at(params, start)
     T_true = [plant.truth["T_feed_true"]]
     for _ in range(3600):
         plant.step(heat, cool)
