@@ -29,9 +29,9 @@ def rate_at(params: TCUParams, T: float, heat: int, cool: int, approach_K: float
     The loop is first held ``approach_K`` below ``T`` (heating) or above it (cooling; at most up to the
     interlock's release temperature), then the binary
     inputs are held until the feed temperature crosses ``T``; the rate is the slope of a least-squares line
-    through the 21 s around the crossing. By then the ramp has run for a minute or more, so every node of the
-    loop moves at about the same rate (compare :func:`tcu_lib.plant.full_power_rates`, the analytic rate of
-    the heat-content-weighted mean temperature).
+    through the 21 s around the crossing. Where the ramp has run for a minute or more by then, every node
+    of the loop moves at about the same rate (compare :func:`tcu_lib.plant.full_power_rates`, the analytic
+    rate of the heat-content-weighted mean temperature).
     """
     if heat == cool:
         raise ValueError("rate_at: give exactly one of heat=1 (full heating) or cool=1 (full cooling)")

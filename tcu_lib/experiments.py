@@ -37,7 +37,7 @@ BUDGET_S = 3.0
 
 
 def experiment_profile(quick: bool = False) -> Steps:
-    """The 56-minute test profile [degC]: steps of 5 to 20 K up and down between 40 and 65 degC.
+    """The 56-minute test profile [degC]: steps of 8 to 20 K up and down between 40 and 65 degC.
 
     The first level is held 5 minutes (the costs are averaged from 10 minutes on, as in the paper); each
     later level 6 to 9 minutes, long enough to settle after the longest ramp (20 K at about 7 K/min). With
@@ -146,17 +146,18 @@ def write_results(folder: str | Path, table: pd.DataFrame, solver: pd.DataFrame 
 
 
 def delay_study(nnarx: NNARX, profile: Steps, seed: int, delays=(0, 1, 3), t0_min: float = 10.0,
-                t_end_min: float = 56.0, **kwargs) -> pd.DataFrame:
+                t_end_min: float = 56.0, horizon: int = 30, lam: float = 50.0, **kwargs) -> pd.DataFrame:
     """NN-MPC costs for several fixed computation delays [s] (the paper's Section V remark)."""
     rows = []
     for d in delays:
-        log = run(MPC(nnarx), profile, seed, delay=d, **kwargs)
-        rows.append({"delay_s": d, **metrics.costs(log, t0_min=t0_min, t_end_min=t_end_min)})
+        log = run(MPC(nnarx, horizon=horizon, lam=lam), profile, seed, delay=d, **kwargs)
+        rows.append({"delay_s": d, **metrics.costs(log, lam=lam, t0_min=t0_min, t_end_min=t_end_min)})
     return pd.DataFrame(rows)
 
 
 def seed_study(linear: LinearModel, nnarx: NNARX, Kp: float, Ki: float, profile: Steps, seeds,
-               t0_min: float = 10.0, t_end_min: float = 56.0, **kwargs) -> pd.DataFrame:
+               t0_min: float = 10.0, t_end_min: float = 56.0, horizon: int = 30, lam: float = 50.0,
+               **kwargs) -> pd.DataFrame:
     """Costs of every controller on plants with several seeds (noise, drift, calibration bias).
 
     Returns one row per (seed, controller); :func:`paired_summary` turns it into means and paired
@@ -164,10 +165,10 @@ def seed_study(linear: LinearModel, nnarx: NNARX, Kp: float, Ki: float, profile:
     """
     rows = []
     for s in seeds:
-        logs = run_all(make_controllers(linear, nnarx, Kp, Ki), profile, int(s), **kwargs)
-        for name, log in logs.items():
+        controllers = make_controllers(linear, nnarx, Kp, Ki, horizon=horizon, lam=lam)
+        for name, log in run_all(controllers, profile, int(s), **kwargs).items():
             rows.append({"seed": int(s), "controller": name,
-                         **metrics.costs(log, t0_min=t0_min, t_end_min=t_end_min)})
+                         **metrics.costs(log, lam=lam, t0_min=t0_min, t_end_min=t_end_min)})
     return pd.DataFrame(rows)
 
 

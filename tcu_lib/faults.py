@@ -28,6 +28,8 @@ from __future__ import annotations
 import math
 from dataclasses import dataclass
 
+import numpy as np
+
 #: Fault kinds and their default magnitude (None: the kind has none).
 KINDS: dict[str, float | None] = {
     "sensor_dropout": None,
@@ -64,7 +66,8 @@ class Fault:
     def __post_init__(self):
         if self.kind not in KINDS:
             raise ValueError(f"Fault: unknown kind {self.kind!r}; expected one of {sorted(KINDS)}")
-        if not (isinstance(self.start_s, int) and isinstance(self.end_s, int) and 0 <= self.start_s
+        ints = (int, np.integer)
+        if not (isinstance(self.start_s, ints) and isinstance(self.end_s, ints) and 0 <= self.start_s
                 < self.end_s):
             raise ValueError(f"Fault {self.kind}: need integers 0 <= start_s < end_s, got {self.start_s}, "
                              f"{self.end_s}")
@@ -105,7 +108,11 @@ class FaultInjector:
 
     def configure_plant(self, plant, t: float) -> None:
         """Set the plant's fault attributes for the second starting at ``t``."""
+        plant_kinds = ("cooling_water_step", "heater_degraded", "valve_stuck_closed")
         if not hasattr(plant, "T_cw_offset"):
+            if any(f.kind in plant_kinds for f in self.faults):
+                raise ValueError(f"faults: {type(plant).__name__} has no fault hooks (T_cw_offset, "
+                                 "heater_factor, valve_stuck_closed) for the plant faults requested")
             return
         plant.T_cw_offset = sum(f.value for f in self._active(t, "cooling_water_step"))
         plant.heater_factor = min([f.value for f in self._active(t, "heater_degraded")] + [1.0])

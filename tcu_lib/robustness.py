@@ -1,10 +1,11 @@
 """Fault-injection study: every fault of :mod:`tcu_lib.faults` against every controller of the comparison.
 
-Each scenario holds one reference level, injects one fault for a while and steps the reference up in the
-middle of it, then steps back down after the fault has cleared, so the table shows both how a controller
-rides through the fault and whether it comes back to normal tracking afterwards. Costs use the *true* feed
-temperature (``T_feed_true``): during a sensor fault the logged measurement is what the controller believed,
-not what the process did.
+Each scenario holds one reference level, injects one fault for a while and steps the reference in the
+middle of it (up, or down for the cooling faults), then steps back after the fault has cleared, so the
+table shows both how a controller rides through the fault and whether it comes back to normal tracking
+afterwards. Costs use the *true* feed temperature (``T_feed_true``) against the scenario's nominal
+reference: during a sensor fault the logged measurement is what the controller believed, not what the
+process did, and during an unreachable-reference fault the injected reference is not what was wanted.
 """
 
 from __future__ import annotations
@@ -21,17 +22,20 @@ from .references import Steps
 
 #: Fault kinds that are brief by nature: their duration [s] in the study instead of the full fault window.
 BRIEF_FAULTS = {"sensor_spike": 5}
+#: Fault kinds that only matter while the unit cools: their scenario steps the reference down in the fault.
+COOLING_FAULTS = ("cooling_water_step", "valve_stuck_closed")
 
 
 def scenario_profile(fault_start_s: int, fault_end_s: int, recovery_s: int = 360, step_K: float = 6.0,
                      level: float = 50.0) -> Steps:
-    """Hold ``level``; step up by ``step_K`` halfway through the fault, so the fault meets a transient; step
-    back down 60 s after the fault has cleared and hold ``recovery_s``, so recovery is tested on a step too.
+    """Hold ``level``; step by ``step_K`` halfway through the fault (up for a positive ``step_K``, down for a
+    negative one), so the fault meets a transient; step back 60 s after the fault has cleared and hold
+    ``recovery_s``, so recovery is tested on a step too.
     """
-    t_up = fault_start_s + (fault_end_s - fault_start_s) // 2
-    t_down = fault_end_s + 60
-    return Steps((0.0, float(t_up), float(t_down)), (level, level + step_K, level),
-                 float(t_down + recovery_s))
+    t_mid = fault_start_s + (fault_end_s - fault_start_s) // 2
+    t_back = fault_end_s + 60
+    return Steps((0.0, float(t_mid), float(t_back)), (level, level + step_K, level),
+                 float(t_back + recovery_s))
 
 
 def _true_tracking(log: pd.DataFrame, t_from: float, t_to: float) -> float:
@@ -47,7 +51,7 @@ def fault_study(make_controllers: Callable[[], dict], kinds=tuple(KINDS), seed: 
     ----------
     make_controllers : callable
         Returns a dict of fresh controllers by name (e.g. a partial of
-        :func:`tcu_lib.experiments.make_controllers`); called once per scenario.
+        :func:`tcu_lib.experiments.make_controllers`); called once per run.
     kinds : sequence of str
         Fault kinds (default: all of :data:`tcu_lib.faults.KINDS`).
     seed : int
@@ -58,31 +62,38 @@ def fault_study(make_controllers: Callable[[], dict], kinds=tuple(KINDS), seed: 
     Returns
     -------
     DataFrame
-        One row per (fault, controller): ``completed`` (the loop ran to the end), ``inputs_in_bounds``,
-        ``max_T_true`` [degC] and ``T_max`` (the interlock limit), ``fallbacks`` (ticks with a fallback
-        event, :data:`tcu_lib.metrics.FALLBACK_PATTERN`), ``tracking_during`` and ``tracking_after``
-        [K^2] (true temperature; after = from the reference step to the end), and ``tracking_after_nofault``
-        (the same controller without the fault), so recovery can be read off the last two columns.
+        One row per (fault, controller): ``completed`` (False, with ``error``, if the run raised: the study
+        carries on), ``max_T_true`` [degC] against ``T_max`` (the interlock limit; the tank may overshoot it
+        by a fraction of a kelvin in the second the interlock trips), ``fallbacks`` (ticks with a fallback
+        event, :data:`tcu_lib.metrics.FALLBACK_PATTERN`), and the tracking cost [K^2] of the true feed
+        temperature against the *nominal* reference, ``during`` the fault window and ``after`` (from the
+        step back on), each beside the same controller's run without the fault (``*_nofault``). The
+        scenario steps the reference up during the fault, or down for :data:`COOLING_FAULTS`.
     """
-    profile = scenario_profile(fault_start_s, fault_end_s)
-    t_step = profile.times[2]  # the step after the fault has cleared
-    baseline = {name: experiments.run(c, profile, seed) for name, c in make_controllers().items()}
     rows = []
+    baselines: dict = {}
     for kind in kinds:
+        step_K = -6.0 if kind in COOLING_FAULTS else 6.0
+        profile = scenario_profile(fault_start_s, fault_end_s, step_K=step_K)
+        t_back = profile.times[2]
         end = min(fault_end_s, fault_start_s + BRIEF_FAULTS.get(kind, fault_end_s))
         fault = Fault(kind, fault_start_s, end)
-        for name, controller in make_controllers().items():
-            log = experiments.run(controller, profile, seed, faults=[fault])
-            u = log[["u_heat", "u_cool"]].to_numpy()
+        for name in make_controllers():
+            if (name, step_K) not in baselines:
+                baselines[(name, step_K)] = experiments.run(make_controllers()[name], profile, seed)
+            base = baselines[(name, step_K)]
+            row = {"fault": kind, "controller": name, "completed": True, "error": ""}
+            try:
+                log = experiments.run(make_controllers()[name], profile, seed, faults=[fault])
+            except Exception as exc:  # the study records a crash instead of stopping
+                rows.append({**row, "completed": False, "error": f"{type(exc).__name__}: {exc}"})
+                continue
+            nominal = log.assign(r=profile.sample(1.0))  # score against the reference of the scenario
             ev = log.event.fillna("").astype(str)
-            rows.append({
-                "fault": kind, "controller": name, "completed": len(log) == int(profile.duration),
-                "inputs_in_bounds": bool(np.all((u >= 0) & (u <= 1))),
-                "max_T_true": float(log.T_feed_true.max()),  # = the heater tank, where the interlock sits
-                "T_max": WATER.T_max,
-                "fallbacks": int(ev.str.contains(metrics.FALLBACK_PATTERN, regex=True).sum()),
-                "tracking_during": _true_tracking(log, fault_start_s, fault_end_s),
-                "tracking_after": _true_tracking(log, t_step, profile.duration),
-                "tracking_after_nofault": _true_tracking(baseline[name], t_step, profile.duration)})
+            rows.append({**row, "max_T_true": float(log.T_feed_true.max()), "T_max": WATER.T_max,
+                         "fallbacks": int(ev.str.contains(metrics.FALLBACK_PATTERN, regex=True).sum()),
+                         "tracking_during": _true_tracking(nominal, fault_start_s, fault_end_s),
+                         "tracking_during_nofault": _true_tracking(base, fault_start_s, fault_end_s),
+                         "tracking_after": _true_tracking(nominal, t_back, profile.duration),
+                         "tracking_after_nofault": _true_tracking(base, t_back, profile.duration)})
     return pd.DataFrame(rows)
-

@@ -164,7 +164,11 @@ def run_closed_loop(plant, controller, reference: Callable[[float], float] | Seq
                 u_new = keep
             if hasattr(controller, "applied"):
                 controller.applied(u_new)
-            pending.append((t + _delay_seconds(delay, solve_time), u_new))
+            t_eff = t + _delay_seconds(delay, solve_time)
+            # a newer input supersedes older ones that would take effect at the same time or later (a slow
+            # solve followed by a fast one); the pending effect times stay increasing
+            pending = [p for p in pending if p[0] < t_eff]
+            pending.append((t_eff, u_new))
         while pending and pending[0][0] <= t:
             u = pending.pop(0)[1]
         # ---- modulator and plant: ud = modulator.step(u); y = plant.step(ud) ---------------------------

@@ -20,6 +20,7 @@ import pytest
 from tcu_lib import experiments, metrics, paths
 from tcu_lib.experiments import README_BEGIN, README_END
 from tcu_lib.linear import LinearModel
+from tcu_lib.mpc import MPC
 from tcu_lib.nnarx import NNARX
 from tcu_lib.references import Steps
 
@@ -332,3 +333,18 @@ def test_closed_loop_tracks_the_step(ref_models):
 def test_run_rejects_an_unknown_variant(ref_models):
     with pytest.raises(ValueError, match=r"run: unknown plant variant 'glycol'; expected one of \["):
         experiments.run(_fresh(ref_models, "PI"), SHORT, seed=0, variant="glycol")
+
+
+def test_seed_and_delay_studies_use_the_given_lambda_and_horizon(ref_models):
+    # The side studies must run the same MPC as the table: with lam = 20 and horizon = 20 the delay study's
+    # row at the table's delay equals the NN-MPC costs of a direct run with those settings (exactly: the
+    # same deterministic solves), and so does the seed study's row for that seed.
+    linear, nnarx = ref_models
+    lam, horizon, window = 20.0, 20, {"t0_min": 1.0, "t_end_min": 5.0}
+    direct = experiments.run(MPC(nnarx, horizon=horizon, lam=lam), SHORT, seed=11)
+    expected = metrics.costs(direct, lam=lam, **window)
+    delays = experiments.delay_study(nnarx, SHORT, 11, delays=(experiments.MPC_DELAY_S,), horizon=horizon,
+                                     lam=lam, **window)
+    assert delays.iloc[0]["total"] == expected["total"]
+    study = experiments.seed_study(linear, nnarx, 0.4, 0.002, SHORT, [11], horizon=horizon, lam=lam, **window)
+    assert study.set_index("controller").loc["NN-MPC", "total"] == expected["total"]

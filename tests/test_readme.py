@@ -21,3 +21,10 @@ def test_readme_lists_every_committed_figure_and_its_notebook():
 
 def test_readme_shows_the_two_commands():
     assert "make paper" in README and "make test" in README
+
+
+def test_readme_layout_names_every_module():
+    layout = README[README.index("## Repository layout"):]
+    missing = [p.stem for p in (paths.ROOT / "tcu_lib").glob("*.py")
+               if p.stem != "__init__" and p.stem not in layout]
+    assert not missing, f"README's repository layout does not name the modules {missing}"

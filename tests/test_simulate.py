@@ -3,10 +3,10 @@
 import numpy as np
 import pandas as pd
 import pytest
-from tcu_lib.plant import TCUPlant
 
 from tcu_lib.modulation import delta_modulate
 from tcu_lib.pi import PIController
+from tcu_lib.plant import TCUPlant
 from tcu_lib.references import Steps
 from tcu_lib.simulate import run_closed_loop
 
@@ -115,3 +115,11 @@ def test_bad_arguments_raise(kwargs, match):
             "duration_s": 18, **kwargs}
     with pytest.raises(ValueError, match=match):
         run_closed_loop(**args)
+
+
+def test_a_fast_solve_supersedes_a_slower_earlier_one():
+    # tick 0 solves in 7.5 s (acts at 8 s), tick 6 in 0.2 s (acts at 7 s): the newer input wins from 7 s on
+    # and the stale one is never applied (no budget, so neither is discarded)
+    ctrl = Scripted([(0.5, 0.0), (0.2, 0.0), (0.2, 0.0)], solve_times={0: 7.5, 1: 0.2, 2: 0.2})
+    log = run_closed_loop(TCUPlant(seed=0), ctrl, REF, 14, delay="measured", budget_s=None)
+    assert log.u_heat.tolist() == [0.0] * 7 + [0.2] * 7
