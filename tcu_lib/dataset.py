@@ -120,7 +120,10 @@ def load_dataset(folder: str | Path) -> Dataset:
     except (json.JSONDecodeError, KeyError, TypeError) as exc:
         raise ValueError(f"{mpath}: corrupt manifest ({exc}); re-run notebook {PRODUCER}") from None
     train, val = {}, {}
-    for e in entries:
+    for i, e in enumerate(entries):
+        if not (isinstance(e, dict) and {"file", "sha256", "role"} <= e.keys()):
+            raise ValueError(f"{mpath}: experiment entry {i} lacks 'file', 'sha256' or 'role'; re-run "
+                             f"notebook {PRODUCER}")
         path = folder / e["file"]
         if not path.exists():
             raise FileNotFoundError(f"{path} listed in {mpath} is missing: re-run notebook {PRODUCER}")

@@ -78,7 +78,8 @@ def random_steps(rng: np.random.Generator, duration_s: float, low: float, high: 
     low, high : float
         Range of the levels [degC].
     hold_min_s, hold_max_s : float
-        Range of the hold time of each level [s].
+        Range of the hold time of each level [s], before rounding up to ``quantum_s`` (so a hold can exceed
+        ``hold_max_s`` by less than one quantum); the last level is cut at ``duration_s``.
     start : float, optional
         First level [degC]; drawn like the others when omitted.
     min_jump : float

@@ -31,12 +31,12 @@ def test_json_and_csv_are_byte_stable(tmp_path):
     a = io.write_json(tmp_path / "a.json", {"b": 1.5, "a": [1, 2]})
     b = io.write_json(tmp_path / "b.json", {"a": [1, 2], "b": 1.5})
     assert a.read_bytes() == b.read_bytes()
-    with pytest.raises(ValueError):
+    with pytest.raises(ValueError, match="Out of range float values are not JSON compliant"):
         io.write_json(tmp_path / "c.json", {"x": float("nan")})
     df = pd.DataFrame({"x": [0.1, 2.0 / 3.0]})
     c1 = io.write_csv(tmp_path / "c1.csv", df).read_bytes()
     c2 = io.write_csv(tmp_path / "c2.csv", df.copy()).read_bytes()
-    assert c1 == c2 and c1.startswith(b"x\n")
+    assert c1 == c2 == b"x\n0.1\n0.6666666667\n"  # %.10g, no index, \n line ends
     assert io.sha256_file(tmp_path / "c1.csv") == io.sha256_file(tmp_path / "c2.csv")
 
 

@@ -21,6 +21,7 @@ def test_costs_hand_computed():
 
 
 def test_paper_totals_are_sums():
+    # the paper prints two decimals, so tracking + energy may differ from the total by one rounding unit
     for row in PAPER_TABLE.values():
         assert row["tracking"] + row["energy"] == pytest.approx(row["total"], abs=0.011)
 
@@ -53,3 +54,23 @@ def test_solver_statistics():
     assert s["fallbacks"] == 2 and s["budget_overruns"] == 1 and s["near_budget"] is True
     pi = solver_statistics(pd.DataFrame({"event": ["", "pi:saturated"]}))
     assert pi["solves"] == 0 and np.isnan(pi["median_solve_ms"]) and pi["near_budget"] is False
+
+
+@pytest.mark.parametrize(("event", "is_fallback"), [
+    ("fallback: safe input (0.0, 0.0)", True),
+    ("controller_error: RuntimeError: injected solver failure (fault); previous input kept", True),
+    ("budget_overrun: 3.500 s > 3.0 s, previous input kept", True),
+    ("solver_failed: Infeasible_Problem_Detected", True),
+    ("nonfinite_measurement: y = nan; Kalman update skipped", True),
+    ("pi:nonfinite_measurement", True),
+    ("terminal_relaxed: max |x_Np - x_eq| = 0.5 (the step is too large for the horizon)", False),
+    ("history_initialised: the 8 past outputs set to y = 50.00, inputs to u_init", False),
+    ("pi:saturated", False),
+    ("unreachable_reference: r = 150; targeting the least-cost steady state", False),
+    ("fault:sensor_dropout begins", False),
+])
+def test_fallback_pattern_on_the_event_texts_of_the_study(event, is_fallback):
+    # event texts as tcu_lib.simulate, tcu_lib.mpc and tcu_lib.pi write them: a relaxed terminal constraint
+    # or a saturated PI is normal operation, not a fallback
+    s = solver_statistics(pd.DataFrame({"event": [event]}))
+    assert s["fallbacks"] == int(is_fallback)

@@ -56,3 +56,15 @@ def test_model_file_without_data_record_is_refused(study):
     (models / "linear.json").write_text(text)
     with pytest.raises(ValueError, match="linear.json: field 'data_files' is missing"):
         upstream.load_linear(models, data)
+
+
+def test_manifest_entry_without_hash_is_refused(tmp_path):
+    import json
+
+    collect(tmp_path / "data", seed=1)
+    manifest = tmp_path / "data" / "manifest.json"
+    m = json.loads(manifest.read_text())
+    del m["experiments"][0]["sha256"]
+    manifest.write_text(json.dumps(m))
+    with pytest.raises(ValueError, match="experiment entry 0 lacks 'file', 'sha256' or 'role'"):
+        dataset.load_dataset(tmp_path / "data")
