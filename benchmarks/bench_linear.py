@@ -23,6 +23,7 @@ from __future__ import annotations
 import argparse
 import math
 import os
+import sys
 import time
 
 import numpy as np
@@ -30,27 +31,14 @@ import pandas as pd
 from filterpy.kalman import KalmanFilter
 from scipy.optimize import minimize
 
+from tcu_lib import paths
 from tcu_lib.linear import LinearModel, _initial_guess, _validate, fit_mle
+
+sys.path.insert(0, str(paths.ROOT / "tests"))  # the synthetic systems the tests check
+from synthetic import linear_closed_loop as closed_loop  # noqa: E402
 
 TRUTH = LinearModel(a=0.4, b_h=0.8, b_c=-2.0, Q=np.diag([0.01, 0.004]), R=0.01)
 N = 2000
-
-
-def closed_loop(model: LinearModel, n: int, rng: np.random.Generator, Kp: float = 0.3,
-                hold: int = 100) -> pd.DataFrame:
-    """Eq. (4) with noise under u_pi = Kp (r - y_measured), split range; r redrawn every ``hold`` steps."""
-    L = np.linalg.cholesky(model.Q)
-    x = np.array([40.0, 40.0])
-    rows = []
-    for k in range(n):
-        if k % hold == 0:
-            r = rng.uniform(30.0, 70.0)
-        y = x[1] + math.sqrt(model.R) * rng.standard_normal()
-        u_pi = min(max(Kp * (r - y), -1.0), 1.0)
-        u = np.array([max(u_pi, 0.0), max(-u_pi, 0.0)])
-        rows.append((model.dt * k, y, u[0], u[1]))
-        x = model.step(x, u) + L @ rng.standard_normal(2)
-    return pd.DataFrame(rows, columns=["t", "T_feed", "u_heat", "u_cool"])
 
 
 def filterpy_loglik(model: LinearModel, df: pd.DataFrame) -> float:

@@ -19,36 +19,18 @@ Usage::
 from __future__ import annotations
 
 import argparse
+import sys
 import time
 
 import numpy as np
-import pandas as pd
 import torch
 
-from tcu_lib import nnarx
+from tcu_lib import nnarx, paths
+
+sys.path.insert(0, str(paths.ROOT / "tests"))  # the synthetic systems the tests check
+from synthetic import nnarx_test_system as simulate_test_system  # noqa: E402
 
 DT = 6.0
-
-
-def simulate_test_system(n: int, rng: np.random.Generator, T0: float = 30.0,
-                         noise: float = 0.02) -> pd.DataFrame:
-    """Same system as tests/test_nnarx.py::simulate_test_system (see there for the equations)."""
-    tau_w, tau_f, tau_a = 30.0, 90.0, 300.0
-    g_h, c, T_cw, T_amb = 5.0, 1.0 / 150.0, 15.0, 20.0
-    v = np.empty(n)
-    k = 0
-    while k < n:
-        hold = int(rng.integers(10, 41))
-        v[k:k + hold] = rng.uniform(-0.5, 1.0)
-        k += hold
-    u_h, u_c = np.maximum(v, 0.0), np.maximum(-v, 0.0)
-    T_w = T = T0
-    y = np.empty(n)
-    for k in range(n):
-        y[k] = T + noise * rng.standard_normal()
-        T_w, T = (T_w + DT / tau_w * (T - T_w) + g_h * u_h[k] ** 1.5,
-                  T + DT / tau_f * (T_w - T) - DT * c * u_c[k] * (T - T_cw) - DT / tau_a * (T - T_amb))
-    return pd.DataFrame({"t": DT * np.arange(n), "T_feed": y, "u_heat": u_h, "u_cool": u_c})
 
 
 def epoch_time(fn, model: nnarx.NNARX, sub: nnarx.Subsequences, epochs: int) -> float:

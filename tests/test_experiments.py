@@ -7,15 +7,14 @@ Numbers are checked against hand-computed values on small hand-made logs (and ag
 
 from __future__ import annotations
 
-import importlib.util
 import math
 import os
 import re
-import sys
 
 import numpy as np
 import pandas as pd
 import pytest
+from synthetic import reference_script
 
 from tcu_lib import experiments, metrics, paths
 from tcu_lib.experiments import README_BEGIN, README_END
@@ -27,14 +26,7 @@ from tcu_lib.references import Steps
 REFERENCE = paths.ROOT / "tests" / "reference"
 
 
-def _script():
-    """The reference script as a module (its PI gains go with its models)."""
-    if "make_reference" not in sys.modules:
-        spec = importlib.util.spec_from_file_location("make_reference", REFERENCE / "make_reference.py")
-        module = importlib.util.module_from_spec(spec)
-        sys.modules["make_reference"] = module
-        spec.loader.exec_module(module)
-    return sys.modules["make_reference"]
+_script = reference_script  # tests/synthetic.py
 
 
 # ------------------------------------------------------------------------------------------ the profile

@@ -16,6 +16,7 @@ import numpy as np
 import pandas as pd
 import pytest
 from scipy.stats import multivariate_normal
+from synthetic import linear_closed_loop as closed_loop
 
 from tcu_lib import io
 from tcu_lib.linear import FitError, LinearModel, fit_mle
@@ -24,27 +25,6 @@ from tcu_lib.linear import FitError, LinearModel, fit_mle
 # b_h 0.5-1 K per step, b_c -1..-3 K per step, measurement sd 0.1 K; process noise sd 0.1 K (x1) and
 # 0.063 K (x2) per step.
 TRUTH = LinearModel(a=0.4, b_h=0.8, b_c=-2.0, Q=np.diag([0.01, 0.004]), R=0.01)
-
-
-def closed_loop(model: LinearModel, n: int, rng: np.random.Generator, Kp: float = 0.3,
-                hold: int = 100) -> pd.DataFrame:
-    """Eq. (4) with noise under a saturated proportional law on the noisy output (split range as eq. 3).
-
-    The reference is piecewise constant, redrawn uniformly in [30, 70] degC every ``hold`` steps; the law
-    u_pi = Kp (r - y) uses the MEASURED y, so inputs and noise are correlated as in real closed-loop data.
-    """
-    L = np.linalg.cholesky(model.Q)
-    x = np.array([40.0, 40.0])
-    rows = []
-    for k in range(n):
-        if k % hold == 0:
-            r = rng.uniform(30.0, 70.0)
-        y = x[1] + np.sqrt(model.R) * rng.standard_normal()
-        u_pi = np.clip(Kp * (r - y), -1.0, 1.0)
-        u = np.array([max(u_pi, 0.0), max(-u_pi, 0.0)])
-        rows.append((model.dt * k, y, u[0], u[1]))
-        x = model.step(x, u) + L @ rng.standard_normal(2)
-    return pd.DataFrame(rows, columns=["t", "T_feed", "u_heat", "u_cool"])
 
 
 def open_loop_record(model: LinearModel, n: int, rng: np.random.Generator) -> pd.DataFrame:

@@ -15,38 +15,12 @@ import pytest
 import torch
 from hypothesis import given, settings
 from hypothesis import strategies as st
+from synthetic import nnarx_test_system as simulate_test_system
 
 from tcu_lib import nnarx
 from tcu_lib.nnarx import NNARX, state_from_history, state_space_matrices
 
 DT = 6.0
-
-
-def simulate_test_system(n: int, rng: np.random.Generator, T0: float = 30.0,
-                         noise: float = 0.02) -> pd.DataFrame:
-    """n rows at 6 s of the test system, driven by a random split-range signal (held 10..40 steps).
-
-    T_w[k+1] = T_w + dt/tau_w (T - T_w) + g_h u_h^1.5                 heater wall [degC]
-    T[k+1]   = T + dt/tau_f (T_w - T) - dt c u_c (T - T_cw) - dt/tau_a (T - T_amb)
-    y_k      = T_k + noise
-    Steady state at full heat is about 70 degC; the signal keeps T between about 20 and 60 degC.
-    """
-    tau_w, tau_f, tau_a = 30.0, 90.0, 300.0  # [s] wall, wall-to-fluid, losses to ambient
-    g_h, c, T_cw, T_amb = 5.0, 1.0 / 150.0, 15.0, 20.0  # [K/step], [1/s], [degC], [degC]
-    v = np.empty(n)
-    k = 0
-    while k < n:
-        hold = int(rng.integers(10, 41))
-        v[k:k + hold] = rng.uniform(-0.5, 1.0)
-        k += hold
-    u_h, u_c = np.maximum(v, 0.0), np.maximum(-v, 0.0)
-    T_w = T = T0
-    y = np.empty(n)
-    for k in range(n):
-        y[k] = T + noise * rng.standard_normal()
-        T_w, T = (T_w + DT / tau_w * (T - T_w) + g_h * u_h[k] ** 1.5,
-                  T + DT / tau_f * (T_w - T) - DT * c * u_c[k] * (T - T_cw) - DT / tau_a * (T - T_amb))
-    return pd.DataFrame({"t": DT * np.arange(n), "T_feed": y, "u_heat": u_h, "u_cool": u_c})
 
 
 @pytest.fixture(scope="module")

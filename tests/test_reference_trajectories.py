@@ -39,15 +39,14 @@ Tolerances (why each is what it is):
 
 from __future__ import annotations
 
-import importlib.util
 import json
-import sys
 import warnings
 from fractions import Fraction
 
 import numpy as np
 import pandas as pd
 import pytest
+from synthetic import reference_script
 
 from tcu_lib import experiments, io, paths
 from tcu_lib.linear import LinearModel
@@ -62,14 +61,7 @@ ATOL_U = 1e-5
 ATOL_T_TRUE = 1e-9
 
 
-def _script():
-    """The reference script as a module (it defines the settings and the runs)."""
-    if "make_reference" not in sys.modules:
-        spec = importlib.util.spec_from_file_location("make_reference", FOLDER / "make_reference.py")
-        module = importlib.util.module_from_spec(spec)
-        sys.modules["make_reference"] = module
-        spec.loader.exec_module(module)
-    return sys.modules["make_reference"]
+_script = reference_script  # tests/synthetic.py
 
 
 mr = _script()

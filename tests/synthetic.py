@@ -1,0 +1,83 @@
+"""Synthetic systems and helpers shared by the tests and the benchmarks (not the study's TCU model).
+
+* :func:`linear_closed_loop`: eq. (4) itself, with known parameters and noise, under a simple controller,
+  for the consistency checks of the maximum-likelihood fit.
+* :func:`nnarx_test_system`: a small nonlinear thermal system at 6 s (temperature-dependent cooling), for the
+  NNARX tests and training benchmark.
+* :func:`reference_script`: ``tests/reference/make_reference.py`` as a module (settings of the stored runs).
+
+The benchmarks import this module from ``tests/`` so that they measure exactly the systems the tests check.
+"""
+
+from __future__ import annotations
+
+import importlib.util
+import sys
+
+import numpy as np
+import pandas as pd
+
+from tcu_lib import paths
+from tcu_lib.linear import LinearModel
+
+#: Sampling period of both synthetic systems [s].
+DT = 6.0
+
+
+def linear_closed_loop(model: LinearModel, n: int, rng: np.random.Generator, Kp: float = 0.3,
+                hold: int = 100) -> pd.DataFrame:
+    """Eq. (4) with noise under a saturated proportional law on the noisy output (split range as eq. 3).
+
+    The reference is piecewise constant, redrawn uniformly in [30, 70] degC every ``hold`` steps; the law
+    u_pi = Kp (r - y) uses the MEASURED y, so inputs and noise are correlated as in real closed-loop data.
+    """
+    L = np.linalg.cholesky(model.Q)
+    x = np.array([40.0, 40.0])
+    rows = []
+    for k in range(n):
+        if k % hold == 0:
+            r = rng.uniform(30.0, 70.0)
+        y = x[1] + np.sqrt(model.R) * rng.standard_normal()
+        u_pi = np.clip(Kp * (r - y), -1.0, 1.0)
+        u = np.array([max(u_pi, 0.0), max(-u_pi, 0.0)])
+        rows.append((model.dt * k, y, u[0], u[1]))
+        x = model.step(x, u) + L @ rng.standard_normal(2)
+    return pd.DataFrame(rows, columns=["t", "T_feed", "u_heat", "u_cool"])
+
+
+def nnarx_test_system(n: int, rng: np.random.Generator, T0: float = 30.0,
+                         noise: float = 0.02) -> pd.DataFrame:
+    """n rows at 6 s of the test system, driven by a random split-range signal (held 10..40 steps).
+
+    T_w[k+1] = T_w + dt/tau_w (T - T_w) + g_h u_h^1.5                 heater wall [degC]
+    T[k+1]   = T + dt/tau_f (T_w - T) - dt c u_c (T - T_cw) - dt/tau_a (T - T_amb)
+    y_k      = T_k + noise
+    Steady state at full heat is about 70 degC; the signal keeps T between about 20 and 60 degC.
+    """
+    tau_w, tau_f, tau_a = 30.0, 90.0, 300.0  # [s] wall, wall-to-fluid, losses to ambient
+    g_h, c, T_cw, T_amb = 5.0, 1.0 / 150.0, 15.0, 20.0  # [K/step], [1/s], [degC], [degC]
+    v = np.empty(n)
+    k = 0
+    while k < n:
+        hold = int(rng.integers(10, 41))
+        v[k:k + hold] = rng.uniform(-0.5, 1.0)
+        k += hold
+    u_h, u_c = np.maximum(v, 0.0), np.maximum(-v, 0.0)
+    T_w = T = T0
+    y = np.empty(n)
+    for k in range(n):
+        y[k] = T + noise * rng.standard_normal()
+        T_w, T = (T_w + DT / tau_w * (T - T_w) + g_h * u_h[k] ** 1.5,
+                  T + DT / tau_f * (T_w - T) - DT * c * u_c[k] * (T - T_cw) - DT / tau_a * (T - T_amb))
+    return pd.DataFrame({"t": DT * np.arange(n), "T_feed": y, "u_heat": u_h, "u_cool": u_c})
+
+
+def reference_script():
+    """``tests/reference/make_reference.py`` as a module (it defines the settings and the stored runs)."""
+    if "make_reference" not in sys.modules:
+        path = paths.ROOT / "tests" / "reference" / "make_reference.py"
+        spec = importlib.util.spec_from_file_location("make_reference", path)
+        module = importlib.util.module_from_spec(spec)
+        sys.modules["make_reference"] = module
+        spec.loader.exec_module(module)
+    return sys.modules["make_reference"]
