@@ -15,7 +15,7 @@ Rows, all measured in this process:
   difference gradients. Its optimum is compared with ours.
 
 Run: ``.venv/bin/python benchmarks/bench_linear.py [--quick]`` (``--quick`` skips the baseline).
-Requirement (issue 3): a fit on ~2000 samples takes at most 2 s on 2 cores.
+Target: a fit on ~2000 samples takes at most 2 s on 2 cores.
 """
 
 from __future__ import annotations
@@ -32,7 +32,7 @@ from filterpy.kalman import KalmanFilter
 from scipy.optimize import minimize
 
 from tcu_lib import paths
-from tcu_lib.linear import LinearModel, _initial_guess, _validate, fit_mle
+from tcu_lib.models.linear import LinearModel, _initial_guess, _validate, fit_mle
 
 sys.path.insert(0, str(paths.ROOT / "tests"))  # the synthetic systems the tests check
 from synthetic import linear_closed_loop as closed_loop  # noqa: E402

@@ -20,7 +20,7 @@ Everything is measured in this process, the chosen formulation and the paper-lik
   the closed-loop cost of the paper's table (mean over t >= 600 s of (y - r)^2 and 50 (u_heat + u_cool));
 * largest feasible steps (:func:`tcu_lib.mpc.largest_feasible_step`) of both models from 40 and 60 degC.
 
-Requirements (issue 5): NN-MPC median <= 10 ms, p90 <= 25 ms, max <= 300 ms, no budget overrun, median at
+Targets: NN-MPC median <= 10 ms, p90 <= 25 ms, max <= 300 ms, no budget overrun, median at
 least 5x below the paper-like formulation; linear MPC median <= 5 ms. Timings on a shared machine vary by
 10-20 % between runs; the ratios measured in one run are steadier.
 
@@ -38,14 +38,13 @@ import numpy as np
 import pandas as pd
 import torch
 
-from tcu_lib import dataset
-from tcu_lib.data import resample
-from tcu_lib.linear import LinearModel
-from tcu_lib.mpc import MPC, RHO, largest_feasible_step
-from tcu_lib.nnarx import train
+from tcu_lib.control import MPC, RHO, largest_feasible_step
+from tcu_lib.data import dataset, resample
+from tcu_lib.loop.references import Steps
+from tcu_lib.loop.simulate import run_closed_loop
+from tcu_lib.models.linear import LinearModel
+from tcu_lib.models.nnarx import train
 from tcu_lib.plant import TCUPlant
-from tcu_lib.references import Steps
-from tcu_lib.simulate import run_closed_loop
 
 REFERENCE = Steps((0.0, 300.0, 660.0, 1020.0, 1440.0, 1860.0, 2160.0),
                   (40.0, 52.0, 45.0, 60.0, 38.0, 50.0, 56.0), 2400.0)

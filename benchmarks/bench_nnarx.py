@@ -25,7 +25,8 @@ import time
 import numpy as np
 import torch
 
-from tcu_lib import nnarx, paths
+from tcu_lib import paths
+from tcu_lib.models import nnarx
 
 sys.path.insert(0, str(paths.ROOT / "tests"))  # the synthetic systems the tests check
 from synthetic import nnarx_test_system as simulate_test_system  # noqa: E402

@@ -12,11 +12,13 @@ import hashlib
 import json
 import os
 import tempfile
-from collections.abc import Iterator
+from collections.abc import Iterable, Iterator
 from pathlib import Path
 from typing import Any
 
 import pandas as pd
+
+from .paths import ROOT, resolve
 
 
 @contextlib.contextmanager
@@ -83,3 +85,43 @@ def sha256_file(path: str | Path) -> str:
         for chunk in iter(lambda: f.read(1 << 20), b""):
             h.update(chunk)
     return h.hexdigest()
+
+
+def file_records(files: Iterable[str | Path], where: str) -> list[dict[str, str]]:
+    """Provenance of the data files a model was made from: ``[{"path", "sha256"}, ...]``.
+
+    A path inside the repository is stored relative to its root (POSIX form, so the record is the same on
+    every machine), any other path absolutely. Each file must exist (``ValueError`` naming ``where``).
+    """
+    out = []
+    for f in files:
+        fp = resolve(f)
+        if not fp.is_file():
+            raise ValueError(f"{where}: data file {str(f)!r} does not exist")
+        try:
+            name = fp.resolve().relative_to(ROOT).as_posix()
+        except ValueError:
+            name = fp.resolve().as_posix()
+        out.append({"path": name, "sha256": sha256_file(fp)})
+    return out
+
+
+def check_file_records(records: Any, where: str, verify: bool = False) -> list[dict[str, str]]:
+    """Validate a provenance list read from a file (the form :func:`file_records` writes).
+
+    With ``verify`` every listed file must exist and have the recorded SHA-256; a ``ValueError`` names
+    ``where``, the field and the file otherwise.
+    """
+    if not isinstance(records, list) or not all(
+            isinstance(e, dict) and isinstance(e.get("path"), str) and isinstance(e.get("sha256"), str)
+            for e in records):
+        raise ValueError(f"{where}field 'data_files': expected a list of {{'path', 'sha256'}} objects")
+    if verify:
+        for e in records:
+            dp = resolve(e["path"])
+            if not dp.is_file():
+                raise ValueError(f"{where}field 'data_files': {e['path']} does not exist")
+            if sha256_file(dp) != e["sha256"]:
+                raise ValueError(f"{where}field 'data_files': {e['path']} changed since the model was made "
+                                 "(SHA-256 mismatch); refit the model")
+    return records

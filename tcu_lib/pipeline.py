@@ -60,9 +60,9 @@ def run_notebook(nb: Path, out: Path, parameters: dict, timeout_s: int = 1800) -
 
 
 def run_all(notebooks: list[Path], build_dir: Path, quick: bool = False, root: Path | None = None,
-            extra: dict | None = None, echo=print) -> dict[str, float]:
+            echo=print) -> dict[str, float]:
     """Run ``notebooks`` in order; return wall times by notebook name. Stops at the first failure."""
-    parameters = {"quick": quick, **(extra or {})}
+    parameters: dict = {"quick": quick}
     if root is not None:
         for name in FOLDER_PARAMETERS:
             parameters[name] = str(Path(root) / name.removesuffix("_dir"))

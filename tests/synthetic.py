@@ -18,7 +18,7 @@ import numpy as np
 import pandas as pd
 
 from tcu_lib import paths
-from tcu_lib.linear import LinearModel
+from tcu_lib.models.linear import LinearModel
 
 #: Sampling period of both synthetic systems [s].
 DT = 6.0

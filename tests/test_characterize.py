@@ -3,8 +3,9 @@
 import numpy as np
 import pytest
 
-from tcu_lib import characterize, plant
+from tcu_lib import plant
 from tcu_lib.plant import WATER
+from tcu_lib.study import characterize
 
 
 @pytest.mark.parametrize("T", [40.0, 70.0])

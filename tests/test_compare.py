@@ -4,9 +4,9 @@ import numpy as np
 import pandas as pd
 import pytest
 
-from tcu_lib.compare import filtered_states, open_loop_errors, open_loop_predictions
-from tcu_lib.linear import LinearModel
-from tcu_lib.nnarx import NNARX
+from tcu_lib.models.linear import LinearModel
+from tcu_lib.models.nnarx import NNARX
+from tcu_lib.study.compare import filtered_states, open_loop_errors, open_loop_predictions
 
 
 @pytest.fixture(scope="module")

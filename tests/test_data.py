@@ -9,9 +9,10 @@ import pandas as pd
 import pytest
 
 import tcu_lib.data as data
+import tcu_lib.data.schema as schema_module
 from tcu_lib.data import REQUIRED, SCHEMA, load_log, resample, save_log, schema_table, validate_log
 from tcu_lib.io import sha256_file
-from tcu_lib.modulation import delta_modulate
+from tcu_lib.loop.modulation import delta_modulate
 from tcu_lib.paths import ROOT
 
 HEADER = "t,r,T_feed,T_return,u_heat,u_cool,ud_heat,ud_cool,event"
@@ -75,7 +76,7 @@ def make_log(n: int, seed: int = 0) -> pd.DataFrame:
 
 def test_schema_required_columns_and_docstring():
     assert REQUIRED == ("t", "T_feed", "u_heat", "u_cool")
-    doc = data.__doc__
+    doc = schema_module.__doc__
     for c in SCHEMA:
         # every schema column appears in the module docstring's table with its unit
         line = next(ln for ln in doc.splitlines() if ln.startswith(c.name + " "))
@@ -176,7 +177,7 @@ def test_duplicate_column(tmp_path):
 def test_non_uniform_time(tmp_path):
     p = write(tmp_path, with_cell(4, "t", "4"))  # 0, 1, 2, 4, 4, 5: a missing sample before row 4
     with pytest.raises(ValueError, match=expect(p, "column 't', data row 4", "step of 2 s", "(2 s -> 4 s)",
-                                                "expected uniform steps of period_s = 1 s")):
+                                                "expected uniform steps of 1 s", "a missing or repeated sample")):
         load_log(p)
 
 

@@ -3,7 +3,7 @@
 import numpy as np
 import pytest
 
-from tcu_lib.diagnostics import autocorrelation, ljung_box, rmse, rmse_by_step
+from tcu_lib.study.diagnostics import autocorrelation, ljung_box, rmse, rmse_by_step
 
 
 def test_autocorrelation_hand_computed():

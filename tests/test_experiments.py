@@ -16,12 +16,14 @@ import pandas as pd
 import pytest
 from synthetic import reference_script
 
-from tcu_lib import experiments, metrics, paths
-from tcu_lib.experiments import README_BEGIN, README_END
-from tcu_lib.linear import LinearModel
-from tcu_lib.mpc import MPC
-from tcu_lib.nnarx import NNARX
-from tcu_lib.references import Steps
+from tcu_lib import paths, settings
+from tcu_lib.control import MPC
+from tcu_lib.events import Fallback
+from tcu_lib.loop.references import Steps
+from tcu_lib.models.linear import LinearModel
+from tcu_lib.models.nnarx import NNARX
+from tcu_lib.study import experiments, metrics, report
+from tcu_lib.study.report import README_BEGIN, README_END
 
 REFERENCE = paths.ROOT / "tests" / "reference"
 
@@ -56,6 +58,7 @@ def test_experiment_profile_quick_is_14_minutes():
 # -------------------------------------------------------------------------------------------- Table 1
 def _log(err_in: np.ndarray | float, u_heat: float, u_cool: float, solve_times=None, events=None,
          n: int = 3600) -> pd.DataFrame:
+    """``events`` maps a row to (fallback code, event text)."""
     """A 1 s log of ``n`` s at r = 50 degC: T_feed - r = ``err_in`` inside the 10..56 min window and 30 K
     outside (with full inputs there), so that any leak of the window shows in the costs."""
     t = np.arange(n, dtype=float)
@@ -69,9 +72,9 @@ def _log(err_in: np.ndarray | float, u_heat: float, u_cool: float, solve_times=N
         for k, v in solve_times.items():
             st[k] = v
         df["solve_time"] = st
-    df["event"] = ""
-    for k, v in (events or {}).items():
-        df.loc[k, "event"] = v
+    df["fallback"], df["event"] = 0, ""
+    for k, (code, text) in (events or {}).items():
+        df.loc[k, "fallback"], df.loc[k, "event"] = int(code), text
     return df
 
 
@@ -79,12 +82,13 @@ def _log(err_in: np.ndarray | float, u_heat: float, u_cool: float, solve_times=N
 def logs() -> dict[str, pd.DataFrame]:
     return {
         # e = 2 K: tracking 4; energy 50 * 0.1 = 5; total 9
-        "PI": _log(2.0, 0.1, 0.0, events={700: "pi:saturated"}),
+        "PI": _log(2.0, 0.1, 0.0, events={700: (Fallback.NONE, "pi:saturated")}),
         # e = +-1 K: tracking 1; energy 50 * (0.02 + 0.04) = 3; total 4; one solve above half the budget
         # (3.5 s > 1.5 s), one fallback and one overrun event
         "Linear MPC": _log(np.array([1.0, -1.0]), 0.02, 0.04, solve_times={1200: 3.5},
-                           events={900: "fallback: safe input (0.0, 0.0)",
-                                   1200: "budget_overrun: 3.500 s > 3.0 s, previous input kept"}),
+                           events={900: (Fallback.SAFE_INPUT, "fallback: safe input (0.0, 0.0)"),
+                                   1200: (Fallback.BUDGET_OVERRUN,
+                                          "budget_overrun: 3.500 s > 3.0 s, previous input kept")}),
         # e = 0: tracking 0; energy 50 * 0.2 = 10; total 10; slowest solve exactly half the budget: not "near"
         "NN-MPC": _log(0.0, 0.1, 0.1, solve_times={1800: 1.5}),
         # a controller the paper does not have: e = 3 K, tracking 9, energy 0
@@ -130,7 +134,7 @@ def test_results_table_passes_lambda_and_window(logs):
 
 def test_to_markdown_two_decimals(logs):
     table = experiments.results_table({k: logs[k] for k in experiments.CONTROLLERS})
-    assert experiments.to_markdown(table) == (
+    assert report.to_markdown(table) == (
         "| controller | tracking | energy | total | paper tracking | paper energy | paper total |\n"
         "|---|---|---|---|---|---|---|\n"
         "| PI | 4.00 | 5.00 | 9.00 | 5.30 | 4.48 | 9.78 |\n"
@@ -140,7 +144,7 @@ def test_to_markdown_two_decimals(logs):
 
 def test_to_latex_booktabs_and_bold_minimum(logs):
     table = experiments.results_table({k: logs[k] for k in experiments.CONTROLLERS})
-    tex = experiments.to_latex(table)
+    tex = report.to_latex(table)
     lines = tex.splitlines()
     assert lines[0].startswith(r"\begin{tabular}") and lines[-1] == r"\end{tabular}"
     for rule in (r"\toprule", r"\midrule", r"\bottomrule", r"\cmidrule"):
@@ -164,19 +168,19 @@ def test_write_results_atomic_and_round_trips(tmp_path, logs):
     table = experiments.results_table(logs)
     solver = experiments.solver_table(logs)
     folder = tmp_path / "new" / "results"  # created by the write
-    out = experiments.write_results(folder, table, solver)
+    out = report.write_results(folder, table, solver)
     names = ["table1.csv", "table1.md", "table1.tex", "solver_stats.csv"]
     assert [p.name for p in out] == names
     assert sorted(os.listdir(folder)) == sorted(names)  # no temporary file left behind
     back = pd.read_csv(folder / "table1.csv")
     # %.10g keeps 10 significant digits: relative rounding <= 5e-10
     pd.testing.assert_frame_equal(back, table, check_exact=False, rtol=1e-9, check_dtype=False)
-    assert (folder / "table1.md").read_text() == experiments.to_markdown(table)
-    assert (folder / "table1.tex").read_text() == experiments.to_latex(table)
+    assert (folder / "table1.md").read_text() == report.to_markdown(table)
+    assert (folder / "table1.tex").read_text() == report.to_latex(table)
     st = pd.read_csv(folder / "solver_stats.csv")
     # %.4g: 4 significant digits (relative rounding <= 5e-4)
     pd.testing.assert_frame_equal(st, solver, check_exact=False, rtol=1e-3, check_dtype=False)
-    assert experiments.write_results(tmp_path / "no_solver", table)[-1].name == "table1.tex"
+    assert report.write_results(tmp_path / "no_solver", table)[-1].name == "table1.tex"
     assert sorted(os.listdir(tmp_path / "no_solver")) == ["table1.csv", "table1.md", "table1.tex"]
 
 
@@ -189,12 +193,12 @@ class _Unwritable:
 
 def test_write_results_failure_leaves_old_files_intact(tmp_path, logs):
     table = experiments.results_table(logs)
-    experiments.write_results(tmp_path, table)
+    report.write_results(tmp_path, table)
     before = {p.name: p.read_bytes() for p in tmp_path.iterdir()}
     bad = table.astype({"controller": object})
     bad.loc[2, "controller"] = _Unwritable()  # rows 0-1 are formatted before the failure
     with pytest.raises(RuntimeError, match="cell cannot be written"):
-        experiments.write_results(tmp_path, bad)
+        report.write_results(tmp_path, bad)
     assert {p.name: p.read_bytes() for p in tmp_path.iterdir()} == before  # untouched, no temp file
 
 
@@ -202,13 +206,13 @@ def test_update_readme_replaces_only_the_block(tmp_path):
     readme = tmp_path / "README.md"
     head, tail = "# Title\n\nintro text\n", "\n\n## After\nmore text\n"
     readme.write_text(f"{head}{README_BEGIN}\nold | table\n{README_END}{tail}")
-    experiments.update_readme(readme, "\n| new | table |\n\n")
+    report.update_readme(readme, "\n| new | table |\n\n")
     assert readme.read_text() == f"{head}{README_BEGIN}\n| new | table |\n{README_END}{tail}"
-    experiments.update_readme(readme, "| new | table |")  # idempotent
+    report.update_readme(readme, "| new | table |")  # idempotent
     assert readme.read_text() == f"{head}{README_BEGIN}\n| new | table |\n{README_END}{tail}"
     # an empty block between adjacent markers
     readme.write_text(f"{head}{README_BEGIN}{README_END}{tail}")
-    experiments.update_readme(readme, "x")
+    report.update_readme(readme, "x")
     assert readme.read_text() == f"{head}{README_BEGIN}\nx\n{README_END}{tail}"
 
 
@@ -218,7 +222,7 @@ def test_update_readme_without_markers_raises_and_leaves_the_file(tmp_path, text
     readme = tmp_path / "README.md"
     readme.write_text(text)
     with pytest.raises(ValueError, match=rf"{re.escape(str(readme))}: results markers not found"):
-        experiments.update_readme(readme, "| new |")
+        report.update_readme(readme, "| new |")
     assert readme.read_text() == text
     assert os.listdir(tmp_path) == ["README.md"]
 
@@ -335,7 +339,7 @@ def test_seed_and_delay_studies_use_the_given_lambda_and_horizon(ref_models):
     lam, horizon, window = 20.0, 20, {"t0_min": 1.0, "t_end_min": 5.0}
     direct = experiments.run(MPC(nnarx, horizon=horizon, lam=lam), SHORT, seed=11)
     expected = metrics.costs(direct, lam=lam, **window)
-    delays = experiments.delay_study(nnarx, SHORT, 11, delays=(experiments.MPC_DELAY_S,), horizon=horizon,
+    delays = experiments.delay_study(nnarx, SHORT, 11, delays=(settings.MPC_DELAY_S,), horizon=horizon,
                                      lam=lam, **window)
     assert delays.iloc[0]["total"] == expected["total"]
     study = experiments.seed_study(linear, nnarx, 0.4, 0.002, SHORT, [11], horizon=horizon, lam=lam, **window)

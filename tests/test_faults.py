@@ -3,10 +3,10 @@
 import numpy as np
 import pytest
 
-from tcu_lib.faults import KINDS, Fault, FaultInjector
-from tcu_lib.pi import PIController
+from tcu_lib.loop.faults import KINDS, Fault, FaultInjector
+from tcu_lib.loop.pi import PIController
+from tcu_lib.loop.simulate import run_closed_loop
 from tcu_lib.plant import TCUPlant
-from tcu_lib.simulate import run_closed_loop
 
 GAINS = {"Kp": 0.4, "Ki": 0.002}
 

@@ -19,9 +19,9 @@ from scipy.stats import multivariate_normal
 from synthetic import linear_closed_loop as closed_loop
 
 from tcu_lib import io
-from tcu_lib.linear import FitError, LinearModel, fit_mle
+from tcu_lib.models.linear import FitError, LinearModel, fit_mle
 
-# Truths of the consistency test, in the range expected on the simulated TCU at 6 s (issue 3): a in 0.2-0.6,
+# Truths of the consistency test, in the range expected on the simulated TCU at 6 s: a in 0.2-0.6,
 # b_h 0.5-1 K per step, b_c -1..-3 K per step, measurement sd 0.1 K; process noise sd 0.1 K (x1) and
 # 0.063 K (x2) per step.
 TRUTH = LinearModel(a=0.4, b_h=0.8, b_c=-2.0, Q=np.diag([0.01, 0.004]), R=0.01)
@@ -285,7 +285,7 @@ def _with(df: pd.DataFrame, **changes) -> pd.DataFrame:
     (lambda: [_good().assign(u_cool=0.25), _good().assign(u_cool=0.25)],
      r"experiments 0\.\.1, column 'u_cool': constant input \(0\.25\)"),
     (lambda: _good().assign(u_cool=lambda d: 0.5 * d["u_heat"]), r"proportional inputs"),
-    (lambda: _good().assign(t=lambda d: d["t"] / 6.0), r"experiment 0, column 't': rows must be 6 s apart"),
+    (lambda: _good().assign(t=lambda d: d["t"] / 6.0), r"experiment 0: column 't', row 1: step of 1 s .* expected uniform steps of 6 s"),
     (lambda: _with(_good(), u_cool=(5, 100.0)), r"column 'u_cool': inputs must lie in \[0, 1\], found 100"),
     (lambda: _good().assign(T_feed="hot"), r"experiment 0, column 'T_feed': not numeric"),
     (lambda: [], r"non-empty list"),

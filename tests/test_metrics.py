@@ -4,7 +4,8 @@ import numpy as np
 import pandas as pd
 import pytest
 
-from tcu_lib.metrics import PAPER_TABLE, costs, solver_statistics
+from tcu_lib.events import Fallback
+from tcu_lib.study.metrics import PAPER_TABLE, costs, solver_statistics
 
 
 def small_log():
@@ -46,31 +47,28 @@ def test_costs_missing_column_and_nan():
 
 
 def test_solver_statistics():
-    log = pd.DataFrame({"solve_time": [0.01, np.nan, 0.03, 2.0],
-                        "event": ["", "", "mpc fallback: kept previous input", "budget_overrun: 2.0 s"]})
+    log = pd.DataFrame({"solve_time": [0.01, np.nan, 0.03, 2.0, 0.02],
+                        "fallback": [0, 0, Fallback.PLAN, Fallback.BUDGET_OVERRUN,
+                                     Fallback.PROGRAMMING_ERROR | Fallback.SAFE_INPUT],
+                        "event": ["", "", "fallback: input 1 of the last successful plan",
+                                  "budget_overrun: 2.0 s", "programming_error: TypeError: ..."]})
     s = solver_statistics(log, budget_s=3.0)
-    assert s["solves"] == 3 and s["median_solve_ms"] == pytest.approx(30.0) and s["max_solve_ms"] == 2000.0
-    # a budget overrun keeps the previous input, so it counts as a fallback too
-    assert s["fallbacks"] == 2 and s["budget_overruns"] == 1 and s["near_budget"] is True
-    pi = solver_statistics(pd.DataFrame({"event": ["", "pi:saturated"]}))
+    assert s["solves"] == 4 and s["median_solve_ms"] == pytest.approx(25.0) and s["max_solve_ms"] == 2000.0
+    # a budget overrun keeps the previous input, so it counts as a fallback too; so does a caught bug
+    assert s["fallbacks"] == 3 and s["budget_overruns"] == 1 and s["programming_errors"] == 1
+    assert s["near_budget"] is True
+    pi = solver_statistics(pd.DataFrame({"fallback": [0, 0], "event": ["", "pi:saturated"]}))
     assert pi["solves"] == 0 and np.isnan(pi["median_solve_ms"]) and pi["near_budget"] is False
+    assert pi["fallbacks"] == 0
 
 
-@pytest.mark.parametrize(("event", "is_fallback"), [
-    ("fallback: safe input (0.0, 0.0)", True),
-    ("controller_error: RuntimeError: injected solver failure (fault); previous input kept", True),
-    ("budget_overrun: 3.500 s > 3.0 s, previous input kept", True),
-    ("solver_failed: Infeasible_Problem_Detected", True),
-    ("nonfinite_measurement: y = nan; Kalman update skipped", True),
-    ("pi:nonfinite_measurement", True),
-    ("terminal_relaxed: max |x_Np - x_eq| = 0.5 (the step is too large for the horizon)", False),
-    ("history_initialised: the 8 past outputs set to y = 50.00, inputs to u_init", False),
-    ("pi:saturated", False),
-    ("unreachable_reference: r = 150; targeting the least-cost steady state", False),
-    ("fault:sensor_dropout begins", False),
-])
-def test_fallback_pattern_on_the_event_texts_of_the_study(event, is_fallback):
-    # event texts as tcu_lib.simulate, tcu_lib.mpc and tcu_lib.pi write them: a relaxed terminal constraint
-    # or a saturated PI is normal operation, not a fallback
-    s = solver_statistics(pd.DataFrame({"event": [event]}))
-    assert s["fallbacks"] == int(is_fallback)
+def test_solver_statistics_reads_the_code_not_the_text():
+    """A saturated PI or a relaxed terminal constraint is normal operation whatever the text says; the code
+    decides (here a text that mentions 'fallback' on a row coded 0)."""
+    log = pd.DataFrame({"fallback": [0, 0], "event": ["terminal_relaxed: ... fallback ...", "pi:saturated"]})
+    assert solver_statistics(log)["fallbacks"] == 0
+
+
+def test_solver_statistics_needs_the_code_column():
+    with pytest.raises(ValueError, match="lacks the 'fallback' code column"):
+        solver_statistics(pd.DataFrame({"event": ["fallback: safe input"]}))

@@ -8,7 +8,7 @@ import pytest
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
-from tcu_lib.modulation import BOUND_TOL, DeltaModulator, delta_modulate
+from tcu_lib.loop.modulation import BOUND_TOL, DeltaModulator, delta_modulate
 
 # Inputs in [0, 1] with the edge values 0 and 1 drawn often (hypothesis favours bounds of floats()).
 unit = st.one_of(st.just(0.0), st.just(1.0), st.floats(0.0, 1.0, allow_nan=False))
@@ -58,7 +58,7 @@ def test_long_run_no_drift(level, seed):
 
 
 def test_constant_examples():
-    # background.md §3.2: u = 0.3 -> 1,0,0,1,0,0,1,0,0,0 ; u = 0.5 -> 1,0,1,0,...
+    # docs/modulation.md §4: u = 0.3 -> 1,0,0,1,0,0,1,0,0,0 ; u = 0.5 -> 1,0,1,0,...
     assert delta_modulate([0.3] * 10).tolist() == [1, 0, 0, 1, 0, 0, 1, 0, 0, 0]
     assert delta_modulate([0.5] * 6).tolist() == [1, 0, 1, 0, 1, 0]
     assert delta_modulate([0.0] * 5).tolist() == [0] * 5

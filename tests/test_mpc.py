@@ -1,4 +1,4 @@
-"""Tests of the economic MPC of eqs. (14)-(18) (tcu_lib.mpc) with the linear model and the NNARX.
+"""Tests of the economic MPC of eqs. (14)-(18) (tcu_lib.control) with the linear model and the NNARX.
 
 Models are real, with chosen parameters: the linear model of eq. (4) with the study's typical numbers, and an
 NNARX trained (seeded, 300 epochs) on PI data from the simulated plant. The checks are analytic values,
@@ -16,11 +16,7 @@ import pytest
 import torch
 from scipy.optimize import brentq, linprog
 
-from tcu_lib import dataset
-from tcu_lib.data import resample
-from tcu_lib.linear import LinearModel
-from tcu_lib.mpc import (
-    _OCP,
+from tcu_lib.control import (
     MPC,
     RHO,
     STATUS_CODES,
@@ -32,10 +28,15 @@ from tcu_lib.mpc import (
     snap_inputs,
     stage_cost,
 )
-from tcu_lib.nnarx import NNARX, state_from_history, train
+from tcu_lib.control.estimators import HistoryEstimator, KalmanEstimator
+from tcu_lib.control.ocp import OCP
+from tcu_lib.events import Fallback
+from tcu_lib.data import dataset, resample
+from tcu_lib.loop.references import Steps
+from tcu_lib.loop.simulate import run_closed_loop
+from tcu_lib.models.linear import LinearModel
+from tcu_lib.models.nnarx import NNARX, state_from_history, train
 from tcu_lib.plant import TCUPlant
-from tcu_lib.references import Steps
-from tcu_lib.simulate import run_closed_loop
 
 # all tests of this module on one xdist worker: the trained model and the built MPCs are shared fixtures
 pytestmark = pytest.mark.xdist_group("mpc")
@@ -217,14 +218,14 @@ def test_formulations_agree_from_a_common_guess(nn, nn_state, lin):
         sols = [m.solve(x0, r, initial=U) for m in mpcs]
         assert all(s.success for s in sols), [s.status for s in sols]
         J = [s.nlp_objective for s in sols]
-        # 1e-6 relative (issue requirement); measured agreement is ~1e-14
+        # 1e-6 relative (the required agreement); measured agreement is ~1e-14
         assert max(J) - min(J) <= 1e-6 * abs(J[0]), (forms, J)
         assert len({s.terminal_relaxed for s in sols}) == 1
 
 
 def test_hand_written_derivatives_equal_casadi(nn, mpc_nn):
     """The matrix-form Jacobian and Lagrangian Hessian of the lifted NNARX problem equal CasADi's AD."""
-    ocp = _OCP(mpc_nn.m, NP, 50.0, "lifted", derivatives="casadi")
+    ocp = OCP(mpc_nn.m, NP, 50.0, "lifted", derivatives="casadi")
     w, p = ocp.nlp["x"], ocp.nlp["p"]
     lam_f, lam_g = ca.SX.sym("lam_f"), ca.SX.sym("lam_g", ocp.G.n)
     L = lam_f * ocp.nlp["f"] + ca.dot(lam_g, ocp.nlp["g"])
@@ -280,7 +281,7 @@ def test_linear_mpc_matches_an_independent_qp(lin):
         for form in ("lifted", "multiple_shooting"):
             sol = MPC(lin, formulation=form, terminal="hard", tol=1e-10).solve(x0, r)
             assert sol.success
-            # 1e-6 (issue requirement); measured 1e-12 in u, 1e-13 relative in J (active set vs IPOPT 1e-10)
+            # 1e-6 (the required agreement); measured 1e-12 in u, 1e-13 relative in J (active set vs IPOPT 1e-10)
             assert sol.objective == pytest.approx(J_ref, rel=1e-6, abs=1e-6)
             np.testing.assert_allclose(sol.u_plan.ravel(), u_ref, atol=1e-6)
 
@@ -345,84 +346,44 @@ def test_largest_feasible_step_nnarx_brackets_feasibility(mpc_nn):
 
 
 # --------------------------------------------------------------------------------- closed-loop protocol
-def test_step_kalman_filter_timing_matches_filterpy_by_hand(lin):
-    """step(r, y_k): predict with the applied u_{k-1}, update with y_k, solve from x_{k|k}."""
-    mpc = MPC(lin)
-    kf = lin.kalman_filter(40.0)
-    ys = [40.0, 40.1, 40.5, 41.2, float("nan"), 42.9, 43.6]
-    u_prev = None
-    for k, y in enumerate(ys):
-        u = mpc.step(47.0, y)
-        if k == 3:
-            u = (0.5, 0.0)  # the loop kept another input (e.g. a budget overrun): the filter must use it
-            mpc.applied(u)
-        if u_prev is not None:
-            kf.predict(u=np.asarray(u_prev))
-        if math.isfinite(y):
-            kf.update(y)
-        # same filterpy operations in the same order: equal to round-off
-        np.testing.assert_allclose([mpc.info["x1_hat"], mpc.info["x2_hat"]], kf.x.ravel(), rtol=0, atol=1e-12)
-        np.testing.assert_allclose(mpc.last.x0, kf.x.ravel(), rtol=0, atol=1e-12)
-        u_prev = u
-        assert mpc.info["success"] == 1.0
+# (the estimators themselves: tests/test_estimators.py)
+def test_step_solves_from_the_state_it_is_given(lin):
+    """step(x, r) is eq. (17) from x: the same solve as solve(x, r), and no estimation of its own."""
+    x = np.array([40.2, 40.0])
+    a, b = MPC(lin), MPC(lin)
+    u = a.step(x, 47.0)
+    sol = b.solve(x, 47.0)
+    np.testing.assert_array_equal(u, snap_inputs(sol.u0))
+    np.testing.assert_array_equal(a.last.x0, x)
+    assert a.info["success"] == 1.0 and a.event == "" and a.fallback == Fallback.NONE
+    assert set(a.info) == set(MPC._INFO_KEYS) and all(isinstance(v, float) for v in a.info.values())
 
 
-def test_step_nnarx_state_is_the_record_of_outputs_and_applied_inputs(nn):
-    mpc = MPC(nn)
-    ys = 40.0 + 0.1 * np.arange(12)
-    applied = []
-    for k, y in enumerate(ys):
-        u = mpc.step(44.0, y)
-        if k == 5:
-            u = (0.0, 0.0)
-            mpc.applied(u)
-        applied.append(u)
-        if k >= nn.N:
-            x_expected = state_from_history(ys[k - nn.N + 1:k + 1], np.array(applied[k - nn.N:k]))
-            np.testing.assert_array_equal(mpc.last.x0, x_expected)
-    assert mpc.info["success"] == 1.0 and all(isinstance(v, float) for v in mpc.info.values())
+def test_make_estimator_matches_the_model(lin, nn):
+    assert isinstance(MPC(lin).make_estimator(), KalmanEstimator)
+    assert isinstance(MPC(nn).make_estimator(), HistoryEstimator)
 
 
-def test_nonfinite_measurement_fallbacks(lin, nn):
-    # linear: the Kalman update is skipped, the estimate is the prediction x_{1|0} = A x_{0|0} + B u_0
-    mpc = MPC(lin)
-    u0 = mpc.step(45.0, 40.0)
-    x00 = mpc.last.x0.copy()
-    u = mpc.step(45.0, float("nan"))
-    assert mpc.event.startswith("nonfinite_measurement") and "Kalman update skipped" in mpc.event
-    np.testing.assert_allclose(mpc.last.x0, lin.A @ x00 + lin.B @ np.array(u0), rtol=0, atol=1e-12)
-    assert np.all(np.isfinite(u)) and mpc.info["success"] == 1.0
-    mpc.step(45.0, 40.3)
-    assert mpc.event == "" and mpc.info["success"] == 1.0
-    # NNARX: the lost sample is replaced by the one-step prediction eta(x_{k-1}, u_{k-1})
-    mpc = MPC(nn)
-    mpc.step(45.0, 40.0)
-    u_prev = np.array(mpc._u_prev)
-    x_prev = mpc.last.x0
-    mpc.step(45.0, float("inf"))
-    with torch.no_grad():
-        y_pred = float(nn.eta(torch.as_tensor(x_prev), torch.as_tensor(u_prev)))
-    assert "replaced by the one-step prediction" in mpc.event
-    assert mpc.last.x0[-3] == pytest.approx(y_pred, abs=1e-9)
-    mpc.step(45.0, 40.4)
-    assert mpc.info["success"] == 1.0 and mpc.event == ""
-    # no finite measurement yet: the safe input, no solve
+def test_no_state_yet_gives_the_safe_input_and_no_solve(lin):
     fresh = MPC(lin)
-    assert fresh.step(45.0, float("nan")) == (0.0, 0.0)
-    assert "fallback: safe input" in fresh.event and fresh.info["fallback"] == 1.0
+    assert fresh.step(None, 45.0) == (0.0, 0.0)
+    assert "fallback: safe input" in fresh.event and fresh.fallback == Fallback.SAFE_INPUT
+    assert fresh.info["n_solves"] == 0.0 and fresh.info["status_code"] == STATUS_CODES["not_solved"]
 
 
 def test_nonfinite_reference_uses_the_plan_tail_then_recovers(mpc_lin):
     mpc_lin.reset()
-    mpc_lin.step(50.0, 40.0)
+    mpc_lin.step(np.array([40.0, 40.0]), 50.0)
     plan = mpc_lin.last.u_plan.copy()
-    u = mpc_lin.step(float("nan"), 40.2)
+    u = mpc_lin.step(np.array([40.2, 40.1]), float("nan"))
     assert mpc_lin.event.startswith("nonfinite_reference")
     assert "input 1 of the last successful plan" in mpc_lin.event
     np.testing.assert_array_equal(u, snap_inputs(plan[1]))
-    assert mpc_lin.info["fallback"] == 1.0 and mpc_lin.info["status_code"] == STATUS_CODES["not_solved"]
-    u = mpc_lin.step(50.0, 40.5)
+    assert mpc_lin.fallback == Fallback.BAD_REFERENCE | Fallback.PLAN
+    assert mpc_lin.info["status_code"] == STATUS_CODES["not_solved"]
+    u = mpc_lin.step(np.array([40.5, 40.3]), 50.0)
     assert mpc_lin.info["success"] == 1.0 and mpc_lin.event == "" and np.all(np.isfinite(u))
+    assert mpc_lin.fallback == Fallback.NONE
 
 
 def test_solver_failure_falls_back_and_the_next_solve_starts_clean(lin):
@@ -430,14 +391,16 @@ def test_solver_failure_falls_back_and_the_next_solve_starts_clean(lin):
     tail, the warm start is dropped, and the next feasible solve succeeds from a cold start."""
     weak = LinearModel(a=0.4, b_h=0.05, b_c=-2.0, Q=np.diag([1e-3, 1e-3]), R=0.01)
     mpc = MPC(weak, terminal="hard")
-    u_ok = mpc.step(40.5, 40.0)
+    x = np.array([40.0, 40.0])
+    u_ok = mpc.step(x, 40.5)
     assert mpc.info["success"] == 1.0
     plan = mpc.last.u_plan.copy()
-    u = mpc.step(46.0, 40.0)
+    u = mpc.step(x, 46.0)
     assert "solver_failed" in mpc.event and "fallback: input 1" in mpc.event
     np.testing.assert_array_equal(u, snap_inputs(plan[1]))
-    assert mpc.info["success"] == 0.0 and mpc.info["fallback"] == 1.0 and np.all(np.isfinite(u_ok))
-    mpc.step(40.5, 40.0)
+    assert mpc.info["success"] == 0.0 and mpc.fallback == Fallback.SOLVER_FAILED | Fallback.PLAN
+    assert np.all(np.isfinite(u_ok))
+    mpc.step(x, 40.5)
     assert mpc.info["success"] == 1.0 and mpc.last.start == "cold" and np.all(np.isfinite(mpc.last.u_plan))
 
 
@@ -454,17 +417,92 @@ def test_nonfinite_state_and_model_output_then_clean_solve(mpc_nn, nn_state):
     assert np.all(np.isfinite(good.y_plan)) and good.terminal_violation <= 1e-6
 
 
-def test_bad_reference_events_and_mpc_error(nn, mpc_lin):
+def test_bad_reference_events_and_mpc_error(nn, mpc_lin, nn_state):
     mpc = MPC(nn)  # default r_range: the training output range
     lo, hi = mpc.r_range
-    u = mpc.step(hi + 50.0, 45.0)
+    u = mpc.step(nn_state, hi + 50.0)
     assert "reference_out_of_range" in mpc.event and mpc.info["r_used"] == hi and np.all(np.isfinite(u))
     wide = MPC(nn, r_range=(0.0, 300.0))
-    u = wide.step(200.0, 45.0)
+    u = wide.step(nn_state, 200.0)
     assert "unreachable_reference" in wide.event and wide.info["reachable"] == 0.0 and np.all(np.isfinite(u))
     mpc_lin.reset()
-    u = mpc_lin.step("not a number", 40.0)
+    u = mpc_lin.step(np.array([40.0, 40.0]), "not a number")
     assert mpc_lin.event.startswith("mpc_error: ValueError") and u == (0.0, 0.0)
+    assert mpc_lin.fallback == Fallback.CONTROLLER_ERROR | Fallback.SAFE_INPUT
+
+
+def test_a_programming_error_in_the_mpc_raises_in_strict_mode_and_is_flagged_otherwise(lin, monkeypatch):
+    """A bug (here: the equilibrium solver replaced by something that is not one) is not a fallback in
+    strict mode; without strict mode it falls back, flagged PROGRAMMING_ERROR, not CONTROLLER_ERROR."""
+    x = np.array([40.0, 40.0])
+    strict, lenient = MPC(lin, strict=True), MPC(lin, strict=False)
+    for mpc in (strict, lenient):
+        monkeypatch.setattr(mpc, "_eq_solver", None)
+    with pytest.raises(AttributeError, match="solve"):
+        strict.step(x, 45.0)
+    assert lenient.step(x, 45.0) == (0.0, 0.0)
+    assert lenient.event.startswith("programming_error: AttributeError")
+    assert lenient.fallback == Fallback.PROGRAMMING_ERROR | Fallback.SAFE_INPUT
+
+
+def test_a_casadi_runtime_error_inside_ipopt_is_a_failed_solve(lin, monkeypatch):
+    """CasADi raises RuntimeError when a function evaluation fails inside IPOPT: solve() reports the status
+    'exception' (no exception escapes) and the next solve starts cold."""
+    mpc = MPC(lin)
+    x = np.array([40.0, 40.0])
+    assert mpc.solve(x, 45.0).success
+    real = mpc._solver_warm
+
+    def failing(**kwargs):
+        raise RuntimeError("Error in Function::call for 'mpc': evaluation failed")
+
+    monkeypatch.setattr(mpc, "_solver_warm", failing)
+    monkeypatch.setattr(mpc, "_solver_cold", failing)
+    sol = mpc.solve(x, 45.0)
+    assert not sol.success and sol.status == "exception" and sol.status_code == STATUS_CODES["exception"]
+    assert mpc._warm is None  # nothing stale is kept for the next warm start
+    monkeypatch.setattr(mpc, "_solver_warm", real)
+    monkeypatch.undo()
+    again = mpc.solve(x, 45.0)
+    assert again.success and again.start == "cold"
+
+
+def test_a_failed_dual_warm_start_is_retried_cold(lin, monkeypatch):
+    """When the shifted primal-dual start fails, the same tick solves once more from the cold guess."""
+    mpc = MPC(lin)
+    x = np.array([40.0, 40.0])
+    assert mpc.solve(x, 45.0).success
+
+    def failing(**kwargs):
+        raise RuntimeError("warm start broke")
+
+    monkeypatch.setattr(mpc, "_solver_warm", failing)
+    sol = mpc.solve(x, 45.0)  # same target: the dual warm start is tried first, fails, then the cold guess
+    assert sol.success and sol.start == "cold" and sol.n_solves == 2
+
+
+def test_multiple_shooting_warm_start_shifts_states_and_multipliers(nn, nn_state):
+    """The shifted guess of the multiple-shooting form: states one step on, x_0 replaced by the new state,
+    the last state the equilibrium; the multipliers shifted the same way (so IPOPT starts near the last
+    solution's continuation, converging in a few iterations)."""
+    mpc = MPC(nn, formulation="multiple_shooting")
+    r = float(nn_state[-3]) + 2.0
+    first = mpc.solve(nn_state, r)
+    assert first.success
+    eq = mpc.equilibrium(r)
+    x1 = np.array(mpc.ocp.rollout(nn_state, first.u_plan.T))[:, 0]  # where the plan goes in one step
+    w, lam_x, lam_g = mpc.ocp.shift(first, x1, eq)
+    X_prev, X = mpc.ocp.V.get(first.w, "X"), mpc.ocp.V.get(w, "X")
+    np.testing.assert_array_equal(X[:, 0], x1)
+    np.testing.assert_array_equal(X[:, 1:-1], X_prev[:, 2:])
+    np.testing.assert_array_equal(X[:, -1], eq.x)
+    U_prev, U = mpc.ocp.V.get(first.w, "U"), mpc.ocp.V.get(w, "U")
+    np.testing.assert_array_equal(U[:, :-1], U_prev[:, 1:])
+    np.testing.assert_array_equal(U[:, -1], eq.u)
+    D_prev, D = mpc.ocp.G.get(first.lam_g, "dyn"), mpc.ocp.G.get(lam_g, "dyn")
+    np.testing.assert_array_equal(D[:, 1:-1], D_prev[:, 2:])
+    second = mpc.solve(x1, r)
+    assert second.success and second.start == "shifted+dual" and second.iterations <= first.iterations
 
 
 @pytest.mark.parametrize("which", ["linear", "nnarx"])
@@ -474,7 +512,7 @@ def test_closed_loop_on_the_plant_stays_in_bounds(which, lin, nn):
     ref = Steps((0.0, 60.0), (45.0, 49.0), 300.0)
     log = run_closed_loop(TCUPlant(seed=3, T0=45.0), mpc, ref, 300, delay="measured")
     assert len(log) == 300
-    assert not log.event.str.contains("controller_error|mpc_error").any()
+    assert not log.event.str.contains("controller_error|mpc_error").any() and log.fallback.eq(0).all()
     u = log[["u_heat", "u_cool"]].to_numpy()
     assert u.min() >= 0.0 and u.max() <= 1.0
     ticks = log[log.t % 6 == 0]
@@ -499,8 +537,8 @@ def test_bad_arguments(lin, nn, mpc_lin):
         MPC(lin, r_range=(50.0, 40.0))
     with pytest.raises(ValueError, match="rho"):
         MPC(lin, rho=-1.0)
-    with pytest.raises(ValueError, match="u_init"):
-        MPC(lin, u_init=(2.0, 0.0))
+    with pytest.raises(ValueError, match="derivatives must be one of"):
+        MPC(lin, derivatives="numeric")
     with pytest.raises(ValueError, match=r"x must be the model state of shape \(2,\)"):
         mpc_lin.solve([40.0, 40.0, 40.0], 45.0)
     with pytest.raises(ValueError, match="initial must be"):

@@ -17,8 +17,10 @@ from hypothesis import given, settings
 from hypothesis import strategies as st
 from synthetic import nnarx_test_system as simulate_test_system
 
-from tcu_lib import nnarx
-from tcu_lib.nnarx import NNARX, state_from_history, state_space_matrices
+from tcu_lib import io
+from tcu_lib.models import nnarx
+from tcu_lib.models.nnarx import losses as nnarx_losses
+from tcu_lib.models.nnarx import NNARX, state_from_history, state_space_matrices
 
 DT = 6.0
 
@@ -201,7 +203,7 @@ def test_casadi_parity_values_and_jacobians(fitted_model):
         err["Jf"] = max(err["Jf"], np.abs(jx - Jf_x[i].detach().numpy()).max(),
                         np.abs(ju - Jf_u[i].detach().numpy()).max())
     # Both evaluate the same float64 expression with sums in a different order: rounding only, ~1e-14 on
-    # values of ~50 degC; 1e-10 (the issue's bound) leaves four orders of margin.
+    # values of ~50 degC; 1e-10 (the required bound) leaves four orders of margin.
     assert max(err.values()) < 1e-10, err
     # a structurally meaningful check too: f copies the shifted entries exactly
     Jx = np.asarray(jac["f"](x[0], u[0])[0])
@@ -245,9 +247,9 @@ def test_one_step_loss_matches_eta_on_measured_states(fitted_model, subsequences
 def test_hand_written_bptt_equals_autograd(fitted_model, subsequences):
     """The custom backward of the free run gives autograd's gradients (all five weight arrays)."""
     model = fitted_model
-    ys, us = nnarx._scaled(model, subsequences)
+    ys, us = nnarx_losses._scaled(model, subsequences)
     grads = []
-    for fn in (nnarx._free_run_scaled, nnarx._free_run_reference):
+    for fn in (nnarx_losses._free_run_scaled, nnarx_losses._free_run_reference):
         model.zero_grad()
         value = fn(model, ys, us, 12)
         value.backward()
@@ -377,13 +379,19 @@ def test_train_bad_config_and_data(data):
         nnarx.train(None, [bad], val, **SMALL)
     bad = val.copy()
     bad.loc[7, "T_feed"] = np.nan
-    with pytest.raises(ValueError, match=r"val_experiment\[0\]: column 'T_feed' has a non-finite value at "
-                                         r"row 7"):
+    with pytest.raises(ValueError, match=r"val_experiment\[0\], column 'T_feed': 1 NaN/inf value\(s\), first "
+                                         r"at row 7"):
         nnarx.train(None, train, bad, **SMALL)
     bad = train[1].copy()
     bad.loc[3:, "t"] += 1.0
-    with pytest.raises(ValueError, match=r"column 't' steps by 7.0 s between rows 2 and 3"):
+    with pytest.raises(ValueError, match=r"train_experiments\[1\]: column 't', row 3: step of 7 s"):
         nnarx.train(None, [train[0], bad], val, **SMALL)
+    # the same input range check as the linear model's (tcu_lib.data.experiments): a percent log is refused
+    bad = train[0].copy()
+    bad.loc[5, "u_heat"] = 60.0
+    with pytest.raises(ValueError, match=r"train_experiments\[0\], column 'u_heat': inputs must lie in "
+                                         r"\[0, 1\], found 60 at row 5 \(percent\?\)"):
+        nnarx.train(None, [bad], val, **SMALL)
 
 
 def test_stability_regularizer_lowers_the_residual(data):
@@ -425,7 +433,7 @@ def test_save_load_round_trip(trained, data, tmp_path):
         assert torch.equal(loaded.step(x, u), trained.model.step(x, u))
     doc = json.loads(path.read_text())
     assert doc["seed"] == 1 and doc["training"]["max_epochs"] == 3
-    assert doc["data_files"][0]["sha256"] == nnarx.io.sha256_file(csv)
+    assert doc["data_files"][0]["sha256"] == io.sha256_file(csv)
     assert doc["stability_residual"] == pytest.approx(trained.model.stability_residual(), rel=0)
     # same model -> same bytes
     again = loaded.save(tmp_path / "again.json", data_files=[csv], training={**trained.settings,
@@ -454,7 +462,7 @@ def test_load_corrupt_and_truncated_files(saved):
     path.write_bytes(b"\x00\xff garbage")
     with pytest.raises(ValueError, match="not valid JSON"):
         NNARX.load(path)
-    with pytest.raises(FileNotFoundError, match="no model file"):
+    with pytest.raises(ValueError, match="no such model file"):
         NNARX.load(path.parent / "missing.json")
 
 

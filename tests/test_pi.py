@@ -1,4 +1,4 @@
-"""Tests of the discrete PI controller, eqs. (2)-(3), with anti-windup (tcu_lib.pi)."""
+"""Tests of the discrete PI controller, eqs. (2)-(3), with anti-windup (tcu_lib.loop.pi)."""
 
 from __future__ import annotations
 
@@ -9,7 +9,7 @@ import pytest
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
-from tcu_lib.pi import PIController
+from tcu_lib.loop.pi import PIController
 
 # Floating-point tolerance for values computed by a handful of additions and products of O(1) numbers:
 # a few ulps of 1.0 (2.2e-16 each), so 1e-12 is generous yet fails on any real arithmetic mistake.
@@ -23,7 +23,7 @@ class NaivePI:
     def __init__(self, Kp: float, Ki: float) -> None:
         self.Kp, self.Ki, self.S = Kp, Ki, 0.0
 
-    def step(self, r: float, y: float) -> tuple[float, float]:
+    def step(self, y: float, r: float) -> tuple[float, float]:
         e = r - y
         self.S += e
         u = self.Kp * e + self.Ki * self.S
@@ -42,7 +42,7 @@ def first_order_plant(controller, r_of_k, n_steps: int, y0: float = 20.0) -> tup
     ys = np.empty(n_steps)
     us = np.empty((n_steps, 2))
     for k in range(n_steps):
-        u_heat, u_cool = controller.step(r_of_k(k), y)
+        u_heat, u_cool = controller.step(y, r_of_k(k))
         y = y + (T_amb - y) / tau + g * (u_heat - u_cool)
         ys[k], us[k] = y, (u_heat, u_cool)
     return ys, us
@@ -68,7 +68,7 @@ def test_hand_computed_steps():
         (49.0, (0.15, 0.0), 5.0, 0.15, ""),
     ]
     for y, u, S, u_pi, event in expected:
-        out = pi.step(50.0, y)
+        out = pi.step(y, 50.0)
         assert out == pytest.approx(u, abs=TOL)
         assert pi.integral == pytest.approx(S, abs=TOL)
         assert pi.info["pi_integral"] == pytest.approx(S, abs=TOL)
@@ -86,7 +86,7 @@ def test_matches_eq2_cumulative_sum_when_unsaturated():
     assert np.abs(u_pi).max() < 1.0
     pi = PIController(Kp, Ki)
     y = 40.0 - e  # r = 40, so e = r - y
-    out = np.array([pi.step(40.0, yk) for yk in y])
+    out = np.array([pi.step(yk, 40.0) for yk in y])
     # 1e-12: the controller sums the same 500 terms in the same order, up to the rounding of r - y
     np.testing.assert_allclose(out[:, 0], np.clip(u_pi, 0, 1), atol=1e-12)
     np.testing.assert_allclose(out[:, 1], np.clip(-u_pi, 0, 1), atol=1e-12)
@@ -95,11 +95,11 @@ def test_matches_eq2_cumulative_sum_when_unsaturated():
 def test_split_range_bounds():
     """Eq. (3): u_pi >= 1 -> full heat, <= -1 -> full cool, 0 -> both off."""
     pi = PIController(Kp=1.0, Ki=0.0)
-    assert pi.step(30.0, 20.0) == (1.0, 0.0)  # u_pi = 10
-    assert pi.step(20.0, 30.0) == (0.0, 1.0)  # u_pi = -10
+    assert pi.step(20.0, 30.0) == (1.0, 0.0)  # u_pi = 10
+    assert pi.step(30.0, 20.0) == (0.0, 1.0)  # u_pi = -10
     assert pi.step(20.0, 20.0) == (0.0, 0.0)  # u_pi = 0
-    assert pi.step(20.5, 20.0) == (0.5, 0.0)
-    assert pi.step(20.0, 20.25) == (0.0, 0.25)
+    assert pi.step(20.0, 20.5) == (0.5, 0.0)
+    assert pi.step(20.25, 20.0) == (0.0, 0.25)
 
 
 # ------------------------------------------------------------------------------------------ anti-windup
@@ -109,7 +109,7 @@ def test_integral_frozen_while_saturated():
     """An unreachable reference keeps the heater saturated: the sum must not move at all."""
     pi = PIController(Kp=0.1, Ki=0.01)
     for _ in range(1000):
-        assert pi.step(100.0, 20.0) == (1.0, 0.0)  # e = 80: u = 8 + 0.01*S
+        assert pi.step(20.0, 100.0) == (1.0, 0.0)  # e = 80: u = 8 + 0.01*S
         assert pi.event == "pi:saturated"
     assert pi.integral == 0.0  # exact: nothing was ever added
 
@@ -119,7 +119,7 @@ def test_naive_pi_winds_up_in_the_same_situation():
     fail: the frozen value is a property of the rule, not of the scenario)."""
     naive = NaivePI(0.1, 0.01)
     for _ in range(1000):
-        naive.step(100.0, 20.0)
+        naive.step(20.0, 100.0)
     assert naive.S == pytest.approx(80_000.0, rel=TOL)
 
 
@@ -127,7 +127,7 @@ def test_unwinds_when_error_reverses_under_saturation():
     """Clamping rule, second clause: saturated by the integral, a negative error is still integrated."""
     pi = PIController(Kp=0.1, Ki=0.01)
     pi.integral = 200.0  # Ki*S = 2: saturated heating
-    out = pi.step(50.0, 51.0)  # e = -1: candidate -0.1 + 0.01*199 = 1.89, still saturated, e drives back
+    out = pi.step(51.0, 50.0)  # e = -1: candidate -0.1 + 0.01*199 = 1.89, still saturated, e drives back
     assert out == (1.0, 0.0)
     assert pi.integral == pytest.approx(199.0, abs=TOL)
     assert pi.event == "pi:saturated"
@@ -170,32 +170,64 @@ def test_recovery_after_long_unreachable_reference():
 
 def test_nonfinite_measurement_holds_previous_output():
     pi = PIController(Kp=0.1, Ki=0.01)
-    u0 = pi.step(50.0, 45.0)
+    u0 = pi.step(45.0, 50.0)
     S0 = pi.integral
     for bad in (math.nan, math.inf, -math.inf):
-        assert pi.step(50.0, bad) == u0
+        assert pi.step(bad, 50.0) == u0
         assert pi.event == "pi:nonfinite_measurement"
         assert pi.integral == S0
-        assert pi.step(bad, 45.0) == u0
+        assert pi.step(45.0, bad) == u0
         assert all(math.isfinite(v) for v in pi.info.values())
     # the loop carries on: the next finite step continues from the same sum (S = 5 + 5, u = 0.5 + 0.1)
-    assert pi.step(50.0, 45.0) == pytest.approx((0.6, 0.0), abs=TOL)
+    assert pi.step(45.0, 50.0) == pytest.approx((0.6, 0.0), abs=TOL)
     assert pi.event == ""
 
 
 def test_nonfinite_before_first_step_gives_actuators_off():
     pi = PIController(Kp=0.1, Ki=0.01)
-    assert pi.step(50.0, math.nan) == (0.0, 0.0)
+    assert pi.step(math.nan, 50.0) == (0.0, 0.0)
 
 
 def test_reset():
     pi = PIController(Kp=0.1, Ki=0.01)
     for _ in range(10):
-        pi.step(100.0, 20.0)
-    pi.step(50.0, 45.0)
+        pi.step(20.0, 100.0)
+    pi.step(45.0, 50.0)
     pi.reset()
     assert pi.integral == 0.0 and pi.event == "" and pi.info == {"pi_integral": 0.0, "u_pi": 0.0}
-    assert pi.step(50.0, 45.0) == pytest.approx((0.55, 0.0), abs=TOL)  # as a fresh controller
+    assert pi.step(45.0, 50.0) == pytest.approx((0.55, 0.0), abs=TOL)  # as a fresh controller
+
+
+def test_a_discarded_output_is_taken_out_of_the_sum():
+    """applied(): when the loop keeps another input than the PI's output (a discarded tick), the error of
+    that step leaves the sum again; an output that was applied keeps it (Kp = 0.1, Ki = 0.01, e = 5 K)."""
+    pi = PIController(Kp=0.1, Ki=0.01)
+    assert pi.step(45.0, 50.0) == pytest.approx((0.55, 0.0), abs=TOL)  # S = 5
+    pi.applied((0.55, 0.0))  # kept
+    assert pi.integral == 5.0
+    assert pi.step(45.0, 50.0) == pytest.approx((0.6, 0.0), abs=TOL)  # S = 10
+    pi.applied((0.55, 0.0))  # discarded: the loop kept the previous input
+    assert pi.integral == 5.0
+    assert pi.step(45.0, 50.0) == pytest.approx((0.6, 0.0), abs=TOL)  # continues from S = 5
+
+
+def test_reset_forgets_the_sum_before_the_last_step():
+    """After reset() a discarded output restores the fresh sum (0), not the one before the last old step."""
+    pi = PIController(Kp=0.1, Ki=0.01)
+    pi.step(45.0, 50.0)
+    pi.step(45.0, 50.0)  # S = 10, the sum before this step was 5
+    pi.reset()
+    pi.applied((0.3, 0.0))  # differs from the held output (0, 0) of the fresh controller
+    assert pi.integral == 0.0
+
+
+def test_step_takes_the_measured_output_or_the_state_of_its_estimator():
+    """The PI's state is [y] (MeasuredOutput); a float works the same, anything longer is refused."""
+    a, b = PIController(Kp=0.1, Ki=0.01), PIController(Kp=0.1, Ki=0.01)
+    est = a.make_estimator()
+    assert a.step(est.step(45.0, np.zeros(2)), 50.0) == b.step(45.0, 50.0)
+    with pytest.raises(ValueError, match=r"x must be the measured y \(one number\)"):
+        a.step(np.array([45.0, 46.0]), 50.0)
 
 
 def test_attributes():
@@ -246,7 +278,7 @@ def test_outputs_in_bounds_and_never_heat_and_cool(Kp, Ki, ry):
     pi = PIController(Kp, Ki)
     for r, y in ry:
         S_before = pi.integral
-        u_heat, u_cool = pi.step(r, y)
+        u_heat, u_cool = pi.step(y, r)
         assert 0.0 <= u_heat <= 1.0 and 0.0 <= u_cool <= 1.0
         assert u_heat * u_cool == 0.0
         assert all(math.isfinite(v) for v in pi.info.values())

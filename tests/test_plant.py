@@ -435,7 +435,7 @@ def test_variants_run_and_stay_finite(name):
 
 
 def test_water_meets_calibration_targets():
-    # Targets from background.md §2.3 (inferred from the paper's costs and plots).
+    # Targets of docs/plant.md §5 (inferred from the paper's costs and plots).
     p = WATER
     r = {T: full_power_rates(p, T) for T in (40.0, 60.0, 80.0)}
     assert 6.0 <= r[60.0]["heat"] <= 8.0                                   # ~ +7 K/min
@@ -448,7 +448,7 @@ def test_water_meets_calibration_targets():
     d40 = steady_duty(p, 40.0)
     assert d40["heat"] == 0.0 and 0.0 < d40["cool"] < 0.02                 # pump heat needs a little cooling
     assert p.sigma_y == 0.03 and p.quant == 0.1
-    assert 70e3 < heat_capacity_total(p, 50.0) < 85e3                      # background: ~78 kJ/K
+    assert 70e3 < heat_capacity_total(p, 50.0) < 85e3                      # docs/plant.md §5: 75 kJ/K
 
 
 def test_steady_duty_reproduces_the_target():
@@ -497,8 +497,6 @@ def test_bad_parameters_raise():
         dataclasses.replace(WATER, h=0.3)
     with pytest.raises(ValueError, match=r"TCUParams\.P_h: expected a finite number"):
         dataclasses.replace(WATER, P_h=float("inf"))
-    with pytest.raises(ValueError, match=r"operating_range"):
-        dataclasses.replace(WATER, operating_range=(80.0, 30.0))
     with pytest.raises(ValueError, match=r"T0 must be a finite"):
         TCUPlant(T0=float("nan"))
     with pytest.raises(ValueError, match=r"seed must be a non-negative integer"):

@@ -23,8 +23,24 @@ def test_readme_shows_the_two_commands():
     assert "make paper" in README and "make test" in README
 
 
-def test_readme_layout_names_every_module():
-    layout = README[README.index("## Repository layout"):]
-    missing = [p.stem for p in (paths.ROOT / "tcu_lib").glob("*.py")
-               if p.stem != "__init__" and p.stem not in layout]
-    assert not missing, f"README's repository layout does not name the modules {missing}"
+def test_readme_layout_matches_the_tree():
+    """Every package line of the README's layout lists exactly the modules of that folder."""
+    block = README[README.index("## Repository layout"):].split("```")[1]
+    lines = block.splitlines()
+    start = next(i for i, ln in enumerate(lines) if ln.startswith("tcu_lib/"))
+    listed = {}
+    for ln in lines[start + 1:]:
+        if not ln.startswith("  "):
+            break
+        folder, names = ln.split(None, 1)
+        names = names.split("—")[0]
+        listed[folder] = {n.strip() for n in names.split(",") if n.strip()}
+    lib = paths.ROOT / "tcu_lib"
+    actual = {}
+    for init in lib.rglob("__init__.py"):
+        folder = init.parent
+        stems = {p.stem for p in folder.glob("*.py") if p.stem != "__init__"}
+        if stems:
+            rel = folder.relative_to(lib).as_posix()
+            actual["(top)" if rel == "." else rel + "/"] = stems
+    assert listed == actual

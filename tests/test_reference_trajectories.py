@@ -48,9 +48,10 @@ import pandas as pd
 import pytest
 from synthetic import reference_script
 
-from tcu_lib import experiments, io, paths
-from tcu_lib.linear import LinearModel
-from tcu_lib.nnarx import NNARX
+from tcu_lib import io, paths
+from tcu_lib.models.linear import LinearModel
+from tcu_lib.models.nnarx import NNARX
+from tcu_lib.study import experiments
 
 FOLDER = paths.ROOT / "tests" / "reference"
 REGENERATE = ("if the change is intended, regenerate the references with "

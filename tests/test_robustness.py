@@ -1,4 +1,4 @@
-"""Robustness of the public API (project issue 7): faults in the closed loop, bad input, killed writes.
+"""Robustness of the public API: faults in the closed loop, bad input, killed writes.
 
 1. **Fault matrix.** Every fault kind of :data:`tcu_lib.faults.KINDS` with every controller of Table 1 (PI,
    linear MPC, NN-MPC on the small test models of ``tests/reference``), one short closed loop each
@@ -25,16 +25,18 @@ import papermill as pm
 import pytest
 from papermill.exceptions import PapermillExecutionError
 
-from tcu_lib import dataset, experiments, io, paths
-from tcu_lib.data import load_log, save_log
-from tcu_lib.faults import KINDS, Fault
-from tcu_lib.linear import LinearModel
-from tcu_lib.mpc import MPC, SAFE_INPUT
-from tcu_lib.nnarx import NNARX
-from tcu_lib.pi import PIController
+from tcu_lib import io, paths, settings
+from tcu_lib.control import MPC, SAFE_INPUT
+from tcu_lib.data import dataset, load_log, save_log
+from tcu_lib.events import Fallback
+from tcu_lib.loop.faults import KINDS, Fault
+from tcu_lib.loop.pi import PIController
+from tcu_lib.loop.references import Steps
+from tcu_lib.loop.simulate import run_closed_loop
+from tcu_lib.models.linear import LinearModel
+from tcu_lib.models.nnarx import NNARX
 from tcu_lib.plant import WATER, TCUPlant
-from tcu_lib.references import Steps
-from tcu_lib.simulate import run_closed_loop
+from tcu_lib.study import experiments
 
 REFERENCE = paths.ROOT / "tests" / "reference"
 #: PI gains of data collection (notebook 01) [1/K], [1/(K step)].
@@ -165,9 +167,12 @@ def test_fault_matrix(models, kind, name):
         # solving, and never fails
         failed = log.event[log.event.str.contains(CONTROLLER_FAILURE)]
         assert failed.empty, failed.iloc[0]
-    if "fallback" in log:  # MPC: every tick on which it fell back says so, and which input it used
-        silent = log.t[(log.fallback == 1.0) & ~log.event.str.contains("fallback: ")]
-        assert silent.empty, f"fallback input without a 'fallback:' event at t = {silent.tolist()[:5]}"
+    # every flagged row says why in words, and an MPC fallback input says which input it used
+    coded = log.fallback.to_numpy() != 0
+    assert (log.event[coded] != "").all(), "a fallback code without an event"
+    fell_back = (log.fallback.to_numpy() & (Fallback.PLAN | Fallback.SAFE_INPUT)) != 0
+    silent = log.t[fell_back & ~log.event.str.contains("fallback: ")]
+    assert silent.empty, f"fallback input without a 'fallback:' event at t = {silent.tolist()[:5]}"
 
     # what the fault does, as documented in tcu_lib.faults
     if kind == "sensor_dropout":
@@ -256,7 +261,7 @@ def test_nan_in_the_reference_sequence(models, name):
     r = np.full(240, 50.0)
     r[60:90] = np.nan
     ctrl = fresh_controller(models, name)
-    delay = 0 if name == "PI" else experiments.MPC_DELAY_S
+    delay = 0 if name == "PI" else settings.MPC_DELAY_S
     log = run_closed_loop(TCUPlant(seed=SEED, T0=50.0), ctrl, r, len(r), delay=delay)
     assert len(log) == len(r)
     u = log[["u_heat", "u_cool"]].to_numpy()
@@ -278,22 +283,22 @@ def test_nan_in_the_reference_sequence(models, name):
 @pytest.mark.parametrize("which", ["linear", "nnarx"])
 def test_mpc_step_with_a_nonfinite_reference(models, which, r):
     mpc = MPC(models[0] if which == "linear" else models[1])
-    u = mpc.step(r, 50.0)
+    u = mpc.step(mpc.make_estimator().step(50.0, np.zeros(2)), r)
     # first tick: no plan to fall back on, so the safe input (heater and valve off)
     assert u == SAFE_INPUT
     assert f"nonfinite_reference: r = {r}; no solve" in mpc.event and "fallback: safe input" in mpc.event
-    assert mpc.info["fallback"] == 1.0
+    assert mpc.fallback == Fallback.BAD_REFERENCE | Fallback.SAFE_INPUT
 
 
 def test_mpc_step_with_a_reference_out_of_range(models):
     linear, nnarx = models
     mpc = MPC(linear, r_range=(30.0, 80.0))
-    u = mpc.step(-50.0, 50.0)
+    u = mpc.step(mpc.make_estimator().step(50.0, np.zeros(2)), -50.0)
     assert mpc.event.startswith("reference_out_of_range: r = -50 outside [30, 80], clipped to 30")
     assert mpc.info["r_used"] == 30.0 and all(0.0 <= v <= 1.0 for v in u)
     mpc = MPC(nnarx)  # default range: the outputs of its training data
     hi = mpc.r_range[1]
-    u = mpc.step(1e6, 50.0)
+    u = mpc.step(mpc.make_estimator().step(50.0, np.zeros(2)), 1e6)
     assert "reference_out_of_range: r = 1e+06 outside" in mpc.event and mpc.info["r_used"] == hi
     assert all(0.0 <= v <= 1.0 for v in u)
 
@@ -428,11 +433,16 @@ def test_load_dataset_refuses_changed_files_and_a_missing_manifest(tmp_path, pi_
 
 
 def test_pi_does_not_wind_up_while_its_output_is_discarded():
-    # Under a solver_timeout fault the loop discards the PI's output; applied() takes the error out of the
-    # sum again, so the integral after the fault is the one it had before (no windup, no overshoot).
-    profile = Steps((0.0, 60.0), (50.0, 56.0), 400.0)
+    """Under a solver_timeout fault the loop discards the PI's output every second; applied() takes each
+    error out of the sum again. A small step (0.5 K) keeps the PI unsaturated, so the anti-windup rule never
+    freezes the sum and only applied() can keep it: during the fault the logged sum (after each step,
+    before the loop's verdict) is the sum before the fault plus that second's error alone, and the first
+    step after it continues from the sum before the fault (exact float arithmetic: one addition each)."""
+    profile = Steps((0.0, 60.0), (50.0, 50.5), 400.0)
     pi = PIController(Kp=0.4, Ki=0.002)
     log = experiments.run(pi, profile, SEED, faults=[Fault("solver_timeout", 60, 300)])
+    assert not log.event.iloc[60:300].str.contains("pi:saturated").any()  # the premise of the test
     before = log.pi_integral.iloc[59]
-    during = log.pi_integral.iloc[60:300]
-    assert np.allclose(during, before), "the PI integrated errors whose output never reached the plant"
+    e = (log.r - log.T_feed).to_numpy()
+    np.testing.assert_array_equal(log.pi_integral.iloc[60:301], before + e[60:301])
+    assert (log.fallback.iloc[60:300] == Fallback.BUDGET_OVERRUN).all() and log.fallback.iloc[300] == 0

@@ -4,11 +4,12 @@ import numpy as np
 import pandas as pd
 import pytest
 
-from tcu_lib.modulation import delta_modulate
-from tcu_lib.pi import PIController
+from tcu_lib.loop.modulation import delta_modulate
+from tcu_lib.events import Fallback
+from tcu_lib.loop.pi import MeasuredOutput, PIController
+from tcu_lib.loop.references import Steps
+from tcu_lib.loop.simulate import run_closed_loop
 from tcu_lib.plant import TCUPlant
-from tcu_lib.references import Steps
-from tcu_lib.simulate import run_closed_loop
 
 REF = Steps((0.0, 120.0), (45.0, 55.0), 300.0)
 
@@ -20,10 +21,17 @@ class Scripted:
         self.inputs, self.period_s = list(inputs), period_s
         self.solve_times, self.raise_at = solve_times or {}, set(raise_at)
         self.calls, self.applied_inputs, self.event, self.info = [], [], "", {}
+        self.fallback = Fallback.NONE
 
-    def step(self, r, y):
+    def reset(self):
+        self.calls = []
+
+    def make_estimator(self):
+        return MeasuredOutput()
+
+    def step(self, x, r):
         n = len(self.calls)
-        self.calls.append((r, y))
+        self.calls.append((r, float(x[0])))
         self.info = {"solve_time": self.solve_times.get(n, 0.01)}
         if n in self.raise_at:
             raise RuntimeError("solver exploded")
@@ -83,7 +91,9 @@ def test_budget_overrun_keeps_previous_input_and_is_logged():
     assert log.u_heat.iloc[6:12].eq(0.5).all() and log.u_heat.iloc[12] == 0.3
     assert "budget_overrun: 3.500 s > 3.0 s" in log.event.iloc[6]
     assert ctrl.applied_inputs == [(0.5, 0.0), (0.5, 0.0), (0.3, 0.0)]
-    assert log.solve_time.iloc[6] == 3.5 and np.isnan(log.solve_time.iloc[7])
+    # the tick's time: the controller's own 3.5 s plus the estimator's microseconds
+    assert log.solve_time.iloc[6] == pytest.approx(3.5, abs=1e-3) and np.isnan(log.solve_time.iloc[7])
+    assert log.fallback.iloc[6] == Fallback.BUDGET_OVERRUN and log.fallback.iloc[[0, 7, 12]].eq(0).all()
 
 
 @pytest.mark.parametrize(("bad", "match"), [((np.nan, 0.0), "non-finite"), ((1.5, 0.0), "outside"),
@@ -101,6 +111,69 @@ def test_controller_exception_does_not_stop_the_loop():
     log = run_closed_loop(TCUPlant(seed=0), ctrl, REF, 18)
     assert len(log) == 18 and "RuntimeError: solver exploded" in log.event.iloc[6]
     assert log.u_heat.iloc[6:12].eq(0.4).all()
+    assert log.fallback.iloc[6] == Fallback.CONTROLLER_ERROR
+
+
+class Reporting(Scripted):
+    """A scripted controller that reports a tick number and an event on success only (a raising call leaves
+    its record of the previous call in place, as a real controller's would)."""
+
+    def step(self, x, r):
+        n = len(self.calls)
+        u = super().step(x, r)
+        self.info = {"solve_time": 0.01, "tick": float(n)}
+        self.event = f"note {n}"
+        return u
+
+
+def test_a_failed_call_logs_no_stale_info_or_event():
+    ctrl = Reporting([(0.4, 0.0), None, (0.2, 0.1)], raise_at={1})
+    log = run_closed_loop(TCUPlant(seed=0), ctrl, REF, 18)
+    assert log.tick.iloc[0] == 0.0 and log.tick.iloc[12] == 2.0 and "note 0" in log.event.iloc[0]
+    assert np.isnan(log.tick.iloc[6]) and np.isnan(log.solve_time.iloc[6])  # not tick 0's numbers again
+    assert "note" not in log.event.iloc[6] and "controller_error" in log.event.iloc[6]
+
+
+class Buggy(Scripted):
+    """A controller with a programming error in its second call."""
+
+    def step(self, x, r):
+        if len(self.calls) == 1:
+            self.calls.append((r, float(x[0])))
+            return None + 1  # TypeError
+        return super().step(x, r)
+
+
+def test_strict_mode_lets_a_programming_error_through():
+    with pytest.raises(TypeError, match="unsupported operand"):
+        run_closed_loop(TCUPlant(seed=0), Buggy([(0.4, 0.0)] * 3), REF, 18, strict=True)
+
+
+def test_without_strict_mode_a_programming_error_is_flagged_not_hidden():
+    log = run_closed_loop(TCUPlant(seed=0), Buggy([(0.4, 0.0)] * 3), REF, 18, strict=False)
+    assert log.fallback.iloc[6] == Fallback.PROGRAMMING_ERROR
+    assert log.event.iloc[6].startswith("programming_error: TypeError")
+    assert log.u_heat.iloc[6:12].eq(0.4).all()  # the previous input was kept
+
+
+class CountingEstimator(MeasuredOutput):
+    """The measurement as state, recording the inputs the loop reports as kept."""
+
+    def __init__(self):
+        super().__init__()
+        self.u_prev = []
+
+    def step(self, y, u_prev=None):
+        self.u_prev.append(tuple(u_prev))
+        return super().step(y, u_prev)
+
+
+def test_the_estimator_gets_the_input_the_loop_kept():
+    est = CountingEstimator()
+    ctrl = Scripted([(0.5, 0.0), (0.9, 0.0), (0.3, 0.0)], solve_times={1: 3.5})
+    run_closed_loop(TCUPlant(seed=0), ctrl, REF, 18, budget_s=3.0, estimator=est, u_init=(0.1, 0.0))
+    # u_init before the first tick; the tick at 6 s was discarded, so the previous input was kept
+    assert est.u_prev == [(0.1, 0.0), (0.5, 0.0), (0.5, 0.0)]
 
 
 @pytest.mark.parametrize(("kwargs", "match"), [

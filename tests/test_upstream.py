@@ -3,11 +3,11 @@
 import numpy as np
 import pytest
 
-from tcu_lib import dataset, upstream
-from tcu_lib.data import resample
-from tcu_lib.linear import LinearModel
-from tcu_lib.nnarx import NNARX
-from tcu_lib.references import Steps
+from tcu_lib.data import dataset, resample
+from tcu_lib.loop.references import Steps
+from tcu_lib.models.linear import LinearModel
+from tcu_lib.models.nnarx import NNARX
+from tcu_lib.study import upstream
 
 
 def collect(folder, seed):

@@ -47,11 +47,12 @@ import scipy
 import torch
 
 import tcu_lib
-from tcu_lib import dataset, experiments, io, paths
-from tcu_lib.data import resample
-from tcu_lib.linear import LinearModel, fit_mle
-from tcu_lib.nnarx import NNARX, TrainResult, train
-from tcu_lib.references import Steps
+from tcu_lib import io, paths, settings
+from tcu_lib.data import dataset, resample
+from tcu_lib.loop.references import Steps
+from tcu_lib.models.linear import LinearModel, fit_mle
+from tcu_lib.models.nnarx import NNARX, TrainResult, train
+from tcu_lib.study import experiments
 
 #: Folder of the reference files.
 FOLDER = paths.ROOT / "tests" / "reference"
@@ -77,7 +78,7 @@ PROFILE = Steps((0.0, 120.0), (50.0, 56.0), 300.0)
 #: Plant seed of the reference runs (noise, drift, calibration bias).
 PLANT_SEED = 3
 #: The study's MPC delay [s] and real-time budget [s] (tcu_lib.experiments).
-DELAY_S, BUDGET_S = experiments.MPC_DELAY_S, experiments.BUDGET_S
+DELAY_S, BUDGET_S = settings.MPC_DELAY_S, settings.BUDGET_S
 #: A reference run is refused when a solve took more than this fraction of the budget (see the docstring).
 MAX_SOLVE_FRACTION = 0.1
 #: Columns of the reference CSVs (the logged signals; no wall times).

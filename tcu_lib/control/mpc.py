@@ -1,0 +1,573 @@
+r"""Economic MPC of the TCU (paper Section IV, eqs. 14-18) with the linear model or the NNARX.
+
+Length: about 570 lines, a third of them the documentation of the fallback policy below. The controller is
+one state machine (warm start, last plan, fallback) and is kept in one class so that it reads in one place;
+the problem, its derivatives, the equilibrium and the estimators live in their own modules.
+
+Equation numbers are the paper's: (14) stage cost, (15) economic equilibrium, (16) optimal control
+problem, (17)-(18) control law. The models: eq. (4)/(5) for :class:`~tcu_lib.models.linear.LinearModel`,
+eqs. (6)-(10)/(12) for :class:`~tcu_lib.models.nnarx.NNARX`.
+
+* **Stage cost** (eq. 14), tracking plus energy, with :math:`\lambda` = 50:
+
+  .. math::  l(y, u, r) = (y - r)^2 + \lambda \, (u^{heat} + u^{cool})
+
+* **Economic equilibrium** (eq. 15), the steady state that minimises the stage cost for the reference:
+
+  .. math::  (x^{eq}, u^{eq}, y^{eq}) = \arg\min_{x, u, y} \ l(y, u, r) \quad
+             \text{s.t.} \quad x = f(x, u), \ y = g(x), \ u \in \mathcal U = [0, 1]^2
+
+  (:func:`equilibrium`, :class:`EquilibriumSolver`).
+* **OCP** (eq. 16), horizon :math:`N_p` = 30 steps of 6 s:
+
+  .. math::  \min_{\bar u, \bar x} \sum_{i=0}^{N_p-1} l(g(\bar x_i), \bar u_i, r) \quad \text{s.t.} \quad
+             \bar x_0 = x, \ \bar x_{i+1} = f(\bar x_i, \bar u_i), \ \bar u_i \in \mathcal U, \
+             \bar x_{N_p} = x^{eq}
+
+* **Control law** (eqs. 17-18): :math:`u_k = \pi_{MPC}(x_k, r_k, x^{eq}_k) = \bar u_0`, every
+  :math:`\tau_s` = 6 s (:meth:`MPC.step`). The state :math:`x_k` comes from an estimator apart from the
+  controller (:mod:`tcu_lib.control.estimators`): the Kalman filter for the linear model (Section IV-C),
+  the measured past inputs and outputs for the NNARX (eq. 7).
+
+Both controllers share one code path (:class:`MPC`); only f and g differ, as in the paper
+(:class:`~tcu_lib.control.prediction.PredictionModel`). IPOPT with MUMPS solves every problem through
+CasADi; each OCP (:class:`~tcu_lib.control.ocp.OCP`, with its formulations) is built once per model,
+horizon and formulation and re-solved with new parameters :math:`p = (x, r, x^{eq}, \rho, w)`.
+
+Terminal constraint and large steps
+-----------------------------------
+With the terminal equality, a reference step larger than the heater (or the cooler) can cover within
+:math:`N_p` steps makes eq. (16) infeasible. The default ``terminal="soft"`` replaces
+:math:`\bar x_{N_p} = x^{eq}` on the temperature entries of the state by
+
+.. math::  \bar x_{N_p} - x^{eq} = s^+ - s^-, \quad s^\pm \ge 0, \quad
+           \text{cost} \mathrel{+}= \rho \textstyle\sum_j (s^+_j + s^-_j),
+
+an *exact* l1 penalty: whenever the hard problem is feasible and :math:`\rho` exceeds the magnitude of its
+terminal multipliers, the soft problem has the same solutions, with :math:`s = 0` (Nocedal & Wright,
+*Numerical Optimization*, 2nd ed., Thm. 17.3). :data:`RHO` = 1e4 K^2/K lies well above the multipliers of
+feasible solves (at most a few hundred in the tests and benchmarks/bench_mpc.py, which report them); only at
+the very edge of feasibility do they grow beyond it, and there the soft problem trades a terminal violation
+of a fraction of a kelvin for tracking. When the hard problem is infeasible the soft one still returns the
+plan that ends as close to :math:`x^{eq}` as the actuators allow, i.e. full heating or cooling toward the
+target: the MPC keeps acting instead of freezing its input. The input entries of the NNARX terminal state
+(the last N planned inputs, to equal :math:`u^{eq} \in \mathcal U`) can always be met and stay hard.
+Every solution reports ``terminal_violation`` and ``terminal_relaxed``; ``terminal="hard"`` solves the
+paper's problem unchanged (the slacks fixed to 0). :func:`largest_feasible_step` finds, by bisection on the
+hard problem's feasibility, the largest step the terminal equality allows.
+
+Closed loop and fallbacks
+-------------------------
+:meth:`MPC.step` follows :class:`tcu_lib.protocols.Controller` (``period_s`` = 6, ``step(x, r)``, ``info``,
+``event``, ``fallback``). It never raises into the loop (except a programming error in strict mode,
+:mod:`tcu_lib.events`); trouble is handled as below, named in :attr:`MPC.event` (several events are joined
+by ``"; "``) and flagged in :attr:`MPC.fallback`. A lost measurement or a broken state estimate is the
+estimator's business (:mod:`tcu_lib.control.estimators`); the MPC sees ``x = None`` when no state exists.
+
+============================== ========================================================================
+situation                      what the MPC does (event prefix)
+============================== ========================================================================
+r NaN or infinite              fallback input, no solve (``nonfinite_reference``, BAD_REFERENCE)
+r outside ``r_range``          r clipped into the range, solved as usual (``reference_out_of_range``)
+r not reachable (eq. 15)       targets the least-cost steady state, the nearest one
+                               (``unreachable_reference``)
+no state (x is None)           fallback input, no solve
+terminal equality infeasible   soft constraint: the relaxed plan's first input (``terminal_relaxed``)
+IPOPT failure, non-finite      fallback input; warm start and multipliers discarded, so the next solve
+model output or solution       starts cold (``solver_failed``, SOLVER_FAILED)
+any other exception            fallback input, warm start discarded (``mpc_error``, CONTROLLER_ERROR);
+                               a programming error is re-raised in strict mode, else flagged
+                               PROGRAMMING_ERROR (``programming_error``)
+============================== ========================================================================
+
+The *fallback input* is the next input of the last successful plan while that plan is younger than the
+horizon (what the last optimisation planned for this instant; flag PLAN), otherwise :data:`SAFE_INPUT` =
+(0, 0) (flag SAFE_INPUT): heater
+and cooling valve off, no energy spent, the unit drifts slowly toward the ambient and cooling-water
+temperatures and never toward the interlock.
+
+Real time: IPOPT stops itself at ``max_wall_time`` (default 2.5 s, under the paper's 3 s budget) or
+``max_iter``. IPOPT checks the clock only between iterations, so the 3 s budget itself is enforced by the
+simulator (:func:`tcu_lib.loop.simulate.run_closed_loop`) from the wall time of the whole tick (estimation,
+equilibrium and solve).
+
+Warm start (Section IV-D: the other components of the optimal solution are the next initial guess): the
+previous solution shifted by one step with the equilibrium appended. With ``dual_warm_start=True`` (default)
+the shifted multipliers go to IPOPT as well (``warm_start_init_point``, ``mu_init`` = 1e-9, bound pushes
+1e-9: the previous solution is already near the end of the central path). After a change of the target the
+multipliers are stale, so the shifted primal is solved cold and, with ``second_guess=True``, also the
+equilibrium-based guess (u = u_eq over the horizon); the lower cost wins (the NNARX problem is nonconvex).
+"""
+
+from __future__ import annotations
+
+import math
+import time
+from collections import OrderedDict
+from typing import Any
+
+import casadi as ca
+import numpy as np
+
+from ..checks import positive
+from ..events import Fallback, is_programming_error, resolve_strict
+from ..models.linear import LinearModel
+from ..settings import HORIZON, LAMBDA, MODEL_PERIOD_S
+from .cost import stage_cost
+from .equilibrium import Equilibrium, EquilibriumSolver
+from .estimators import HistoryEstimator, KalmanEstimator
+from .ipopt import IPOPT_QUIET, STATUS_CODES, SUCCESS_STATUSES
+from .ocp import DERIVATIVES, FORMULATIONS, OCP
+from .prediction import PredictionModel
+from .solution import TERMINAL_TOL, MPCSolution
+
+#: Weight rho of the exact l1 penalty on the terminal slacks [K^2 per K]; see the module notes.
+RHO = 1.0e4
+#: Analog inputs closer than this to 0 or 1 are snapped to the bound before they reach the modulator.
+INPUT_SNAP = 1e-7
+#: Input applied when no better fallback exists: heater and cooling valve off.
+SAFE_INPUT = (0.0, 0.0)
+
+
+def snap_inputs(u) -> np.ndarray:
+    """Clip to [0, 1] and set inputs within :data:`INPUT_SNAP` of a bound to the bound.
+
+    IPOPT's interior point leaves "off" inputs at about 1e-9 rather than 0; the delta modulator (eq. 1) would
+    turn the first such value into a full 1 s actuator pulse. :meth:`MPC.step` applies this to every input it
+    returns (solution or fallback); the solutions themselves are left as IPOPT returned them.
+    """
+    u = np.clip(np.asarray(u, dtype=float), 0.0, 1.0)
+    return np.where(u < INPUT_SNAP, 0.0, np.where(u > 1.0 - INPUT_SNAP, 1.0, u))
+
+
+class MPC:
+    r"""Economic MPC of eqs. (14)-(18) with a :class:`~tcu_lib.models.linear.LinearModel` or an
+    :class:`~tcu_lib.models.nnarx.NNARX` (the module notes describe the soft terminal constraint and the
+    fallbacks; :mod:`tcu_lib.control.ocp` the formulations).
+
+    Parameters
+    ----------
+    model : LinearModel or NNARX
+        The prediction model (``to_casadi()``, ``nx``, ``dt`` = 6 s).
+    horizon : int
+        :math:`N_p` (paper: 30); at least N for the NNARX.
+    lam : float
+        :math:`\lambda` of eq. (14) (paper: 50).
+    formulation : {"lifted", "multiple_shooting", "single_shooting"}
+        How eq. (16) is handed to IPOPT (the same problem; different speed).
+    terminal : {"soft", "hard"}
+        Terminal constraint of :meth:`step` and default of :meth:`solve`: exact l1 penalty, or equality.
+    rho : float
+        Weight of the l1 penalty [K^2 per K].
+    dual_warm_start : bool
+        Also pass the shifted multipliers to IPOPT (``warm_start_init_point``) while the target is unchanged.
+        False: the paper's primal warm start only.
+    second_guess : bool
+        After a change of the target also solve from the equilibrium guess and keep the lower cost.
+    max_iter : int
+        IPOPT ``max_iter`` per solve.
+    max_wall_time : float
+        IPOPT ``max_wall_time`` per solve [s] (a soft cap; the simulator enforces the 3 s budget). The second
+        guess is skipped when the first solve used more than half of it.
+    tol : float
+        IPOPT ``tol``.
+    r_range : (float, float), optional
+        References outside are clipped (event ``reference_out_of_range``). Default: the NNARX's training
+        output range (its scaling), unbounded for the linear model.
+    derivatives : {"hand", "casadi"}
+        Derivatives of the lifted NNARX problem: hand-written in matrix form (:mod:`tcu_lib.control.lifted`,
+        default) or CasADi's automatic ones (the same values; ``benchmarks/bench_mpc.py`` times both).
+    ipopt_options : dict, optional
+        Extra IPOPT options (names without the ``ipopt.`` prefix) for every solve.
+    strict : bool, optional
+        Re-raise programming errors from :meth:`step` instead of falling back (:mod:`tcu_lib.events`);
+        default the environment's ``TCU_STRICT``.
+
+    Attributes
+    ----------
+    period_s : int
+        6 [s]: the simulator calls :meth:`step` every 6 s.
+    event : str
+        "" or the fallbacks of the last :meth:`step` (module notes).
+    fallback : Fallback
+        The same as flags (:class:`tcu_lib.events.Fallback`).
+    info : dict of float
+        Logged by the simulator per tick: ``solve_time`` [s] (the whole step), ``ipopt_time`` [s] (the
+        solve), ``iterations``, ``objective``, ``penalty``, ``success`` (0/1), ``status_code``
+        (:data:`STATUS_CODES`), ``terminal_violation``, ``terminal_relaxed`` (0/1), ``lam_terminal``,
+        ``n_solves``, ``r_used``, ``y_eq``, ``u_eq_heat``, ``u_eq_cool``, ``reachable`` (0/1), ``y_pred``
+        (predicted next output). Entries that do not apply to a tick are NaN. The loop replaces
+        ``solve_time`` by the wall time of the whole tick (estimation included).
+    last : MPCSolution or None
+        The solution of the last :meth:`step` or :meth:`solve`.
+
+    Examples
+    --------
+    >>> import numpy as np
+    >>> from tcu_lib.models.linear import LinearModel
+    >>> mpc = MPC(LinearModel(a=0.4, b_h=0.7, b_c=-2.0, Q=np.diag([1e-3, 1e-3]), R=0.01))
+    >>> sol = mpc.solve([40.0, 40.0], 45.0)       # from 40 degC at rest to r = 45 degC
+    >>> sol.success, sol.terminal_relaxed, sol.u0.round(3).tolist()
+    (True, False, [1.0, 0.0])
+    """
+
+    period_s = MODEL_PERIOD_S
+    _INFO_KEYS = ("solve_time", "ipopt_time", "iterations", "objective", "penalty", "success", "status_code",
+                  "terminal_violation", "terminal_relaxed", "lam_terminal", "n_solves", "r_used",
+                  "y_eq", "u_eq_heat", "u_eq_cool", "reachable", "y_pred")
+
+    def __init__(self, model, horizon: int = HORIZON, lam: float = LAMBDA, *, formulation: str = "lifted",
+                 terminal: str = "soft", rho: float = RHO, dual_warm_start: bool = True,
+                 second_guess: bool = True, max_iter: int = 1000, max_wall_time: float = 2.5,
+                 tol: float = 1e-8, r_range: tuple[float, float] | None = None,
+                 derivatives: str = "hand", ipopt_options: dict | None = None, strict: bool | None = None):
+        self.m = PredictionModel(model)
+        self.model = model
+        if not isinstance(horizon, int | np.integer) or isinstance(horizon, bool) or horizon < 1:
+            raise ValueError(f"MPC: horizon must be an integer >= 1, got {horizon!r}")
+        if self.m.kind == "nnarx" and horizon < self.m.N:
+            raise ValueError(f"MPC: horizon must be >= N = {self.m.N} for the NNARX (its terminal state, eq. "
+                             f"7, holds the last N planned inputs and outputs), got {horizon!r}")
+        if formulation not in FORMULATIONS:
+            raise ValueError(f"MPC: formulation must be one of {FORMULATIONS}, got {formulation!r}")
+        if terminal not in ("soft", "hard"):
+            raise ValueError(f"MPC: terminal must be 'soft' or 'hard', got {terminal!r}")
+        if not isinstance(max_iter, int | np.integer) or isinstance(max_iter, bool) or max_iter < 1:
+            raise ValueError(f"MPC: max_iter must be an integer >= 1, got {max_iter!r}")
+        self.horizon, self.lam = int(horizon), positive(lam, "MPC: lam", allow_zero=True)
+        self.formulation, self.terminal = formulation, terminal
+        self.rho = positive(rho, "MPC: rho")
+        self.dual_warm_start, self.second_guess = bool(dual_warm_start), bool(second_guess)
+        self.max_iter = int(max_iter)
+        self.max_wall_time = positive(max_wall_time, "MPC: max_wall_time")
+        self.tol = positive(tol, "MPC: tol")
+        r_range = self.m.default_r_range if r_range is None else r_range
+        try:
+            lo, hi = (float(v) for v in r_range)
+        except (TypeError, ValueError):
+            raise ValueError(f"MPC: r_range must be (low, high), got {r_range!r}") from None
+        if not lo < hi:
+            raise ValueError(f"MPC: r_range must be (low, high) with low < high, got {r_range!r}")
+        self.r_range = (lo, hi)
+        if derivatives not in DERIVATIVES:
+            raise ValueError(f"MPC: derivatives must be one of {DERIVATIVES}, got {derivatives!r}")
+        self.derivatives = derivatives
+        self.strict = resolve_strict(strict)
+
+        self.ocp = OCP(self.m, self.horizon, self.lam, formulation, derivatives)
+        # bound_relax_factor 0: by default IPOPT relaxes every bound by 1e-8; with ~60 inputs at a bound that
+        # moves the terminal state by ~5e-7 K (measured against an exact QP solver). Unrelaxed, u stays inside
+        # [0, 1]^2, the slacks stay >= 0 and the terminal equality holds to ~1e-12.
+        cold = {**IPOPT_QUIET, "ipopt.linear_solver": "mumps", "ipopt.max_iter": self.max_iter,
+                "ipopt.max_wall_time": self.max_wall_time, "ipopt.tol": self.tol,
+                "ipopt.bound_relax_factor": 0.0}
+        if self.m.kind == "linear":
+            # eq. (16) with eq. (4) is a QP: constant Hessian and Jacobians, evaluated once per solve
+            cold.update({"ipopt.hessian_constant": "yes", "ipopt.jac_c_constant": "yes",
+                         "ipopt.jac_d_constant": "yes"})
+        cold.update({f"ipopt.{k}": v for k, v in (ipopt_options or {}).items()})
+        cold.update(self.ocp.options)  # hand-written derivatives (lifted NNARX)
+        # warm: start from the shifted primal-dual point, near the end of the previous central path
+        # (mu_init and pushes 1e-9: measured in the closed loop of benchmarks/bench_mpc.py, 1e-4/1e-6 took
+        # about 2 more iterations per solve)
+        warm = {**cold, "ipopt.warm_start_init_point": "yes", "ipopt.mu_init": 1e-9,
+                **{f"ipopt.warm_start_{k}": 1e-9 for k in ("bound_push", "bound_frac", "slack_bound_push",
+                                                            "slack_bound_frac", "mult_bound_push")}}
+        warm.update({f"ipopt.{k}": v for k, v in (ipopt_options or {}).items()})
+        tag = f"mpc_{self.m.kind}_{formulation}"
+        self._solver_cold = ca.nlpsol(f"{tag}_cold", "ipopt", self.ocp.nlp, cold)
+        self._solver_warm = ca.nlpsol(f"{tag}_warm", "ipopt", self.ocp.nlp, warm) if dual_warm_start else None
+        self._eq_solver = EquilibriumSolver(self.m, self.lam)
+        self._eq_cache: OrderedDict[float, Equilibrium] = OrderedDict()
+        self.reset()
+
+    # -- state of the controller --------------------------------------------------------------------------
+    def reset(self) -> None:
+        """Forget the estimator, the warm start and the last plan (a fresh controller; the builds stay)."""
+        self._warm: MPCSolution | None = None  # last successful solution: source of the shifted warm start
+        self._plan: MPCSolution | None = None  # last successful plan of step(): source of the fallback
+        self._plan_age = 0
+        self.last: MPCSolution | None = None
+        self.event = ""
+        self.fallback = Fallback.NONE
+        self.info: dict[str, float] = {}
+
+    def make_estimator(self) -> KalmanEstimator | HistoryEstimator:
+        """The estimator of this MPC's model: :class:`KalmanEstimator` (linear), :class:`HistoryEstimator`."""
+        model = self.model
+        return KalmanEstimator(model) if isinstance(model, LinearModel) else HistoryEstimator(model)
+
+    def equilibrium(self, r: float) -> Equilibrium:
+        """Eq. (15) for ``r`` (cached per reference value; the last 64 are kept)."""
+        key = float(r)
+        if key in self._eq_cache:
+            self._eq_cache.move_to_end(key)
+            return self._eq_cache[key]
+        eq = self._eq_solver.solve(key)
+        self._eq_cache[key] = eq
+        if len(self._eq_cache) > 64:
+            self._eq_cache.popitem(last=False)
+        return eq
+
+    # -- one solve of eq. (16) -----------------------------------------------------------------------------
+    def solve(self, x, r: float, *, x_eq: Equilibrium | None = None, terminal: str | None = None,
+              initial: Any = None, rho: float | None = None, cost_weight: float = 1.0) -> MPCSolution:
+        """Solve eq. (16) from state ``x`` for reference ``r``.
+
+        Parameters
+        ----------
+        x : array_like (nx,)
+            Current state: the Kalman estimate :math:`[\\hat x^1, \\hat x^2]` (linear), or the NNARX state of
+            eq. (7) (:func:`tcu_lib.nnarx.state_from_history`).
+        r : float
+            Reference [degC].
+        x_eq : Equilibrium, optional
+            Target; default :meth:`equilibrium` (r). An unreachable r gives its nearest steady state.
+        terminal : {"soft", "hard"}, optional
+            Default: the controller's.
+        initial : None, "cold", or array (Np, 2)
+            Initial guess. None: the previous solution of this controller shifted by one step when there is
+            one (and its multipliers if ``dual_warm_start`` and the target is unchanged), else "cold". "cold":
+            u = u_eq over the horizon, the model's rollout from x for the states/outputs. An array: that input
+            plan with the rollout (a *common* guess for comparing formulations).
+        rho : float, optional
+            Penalty weight (default the controller's).
+        cost_weight : float
+            Factor on the stage cost; 0 with rho = 1 turns eq. (16) into the feasibility problem
+            :math:`\\min \\|\\bar x_{N_p} - x^{eq}\\|_1` (used by :func:`largest_feasible_step`).
+
+        Returns
+        -------
+        MPCSolution
+            Never raises for solver or model trouble: check ``success`` (and ``terminal_relaxed``).
+
+        Raises
+        ------
+        ValueError
+            ``x`` of the wrong shape, or an invalid ``terminal``, ``initial``, ``rho`` or ``cost_weight``.
+        """
+        t0 = time.perf_counter()
+        Np = self.horizon
+        x = np.asarray(x, dtype=float).reshape(-1)
+        if x.shape != (self.m.nx,):
+            raise ValueError(f"MPC.solve: x must be the model state of shape ({self.m.nx},), got {x.shape}")
+        terminal = self.terminal if terminal is None else terminal
+        if terminal not in ("soft", "hard"):
+            raise ValueError(f"MPC.solve: terminal must be 'soft' or 'hard', got {terminal!r}")
+        rho = self.rho if rho is None else positive(rho, "rho")
+        cost_weight = positive(cost_weight, "cost_weight", allow_zero=True)
+        if isinstance(initial, str):
+            if initial != "cold":
+                raise ValueError(f"MPC.solve: initial must be None, 'cold' or an ({Np}, 2) array, got "
+                                 f"{initial!r}")
+        elif initial is not None:
+            initial = np.asarray(initial, dtype=float)
+            if initial.shape != (Np, 2) or not np.all(np.isfinite(initial)):
+                raise ValueError(f"MPC.solve: initial must be a finite ({Np}, 2) input plan, got shape "
+                                 f"{initial.shape}")
+        hard = terminal == "hard"
+        r = float(r)
+
+        if not (np.all(np.isfinite(x)) and math.isfinite(r)):
+            return self._failed("nonfinite_state", t0, x, r, terminal, None)
+        eq = self.equilibrium(r) if x_eq is None else x_eq
+        # the model and the first stage cost at the current state with the target input: a NaN or an
+        # overflow here (a corrupt model, an absurd state) would only make IPOPT fail after some work
+        with np.errstate(all="ignore"):
+            finite = bool(np.all(np.isfinite(np.array(self.m.f(x, eq.u))))
+                          and np.isfinite(stage_cost(self.m.y_of(x), eq.u, r, self.lam)))
+        if not finite:
+            return self._failed("nonfinite_model_output", t0, x, r, terminal, eq)
+
+        ocp = self.ocp
+        p = ocp.param(x, r, eq.x, rho, cost_weight)
+        lbx, ubx = ocp.bounds(hard, eq)
+        cold = lambda: ("cold", self._solver_cold, ocp.guess(x, np.tile(eq.u, (Np, 1)), eq, hard), None, None)
+        prev = self._warm
+        usable = (initial is None and prev is not None and prev.terminal == terminal
+                  and prev.cost_weight == cost_weight)
+        same_target = usable and np.array_equal(prev.equilibrium.x, eq.x) and prev.r == r
+        if usable:
+            w_s, lx_s, lg_s = ocp.shift(prev, x, eq)
+            if same_target and self._solver_warm is not None:
+                attempts = [("shifted+dual", self._solver_warm, w_s, lx_s, lg_s)]
+            else:
+                attempts = [("shifted", self._solver_cold, w_s, None, None)]
+            if not same_target and self.second_guess:
+                attempts.append(cold())  # after a target change the shifted plan aims at the old target
+        elif isinstance(initial, np.ndarray):
+            attempts = [("given", self._solver_cold, ocp.guess(x, initial, eq, hard), None, None)]
+        else:
+            attempts = [cold()]
+
+        best, total_iter, n_solves = None, 0, 0
+        while attempts:
+            if n_solves and time.perf_counter() - t0 > 0.5 * self.max_wall_time:
+                break  # no time left for a second guess
+            label, solver, w0, lx0, lg0 = attempts.pop(0)
+            args = {"x0": w0, "p": p, "lbx": lbx, "ubx": ubx, "lbg": 0.0, "ubg": 0.0}
+            if lx0 is not None:
+                args.update(lam_x0=lx0, lam_g0=lg0)
+            try:
+                sol = solver(**args)
+                stats = solver.stats()
+                status, iters = str(stats["return_status"]), int(stats["iter_count"])
+            except RuntimeError:  # CasADi raises when a function evaluation fails inside IPOPT
+                sol, status, iters = None, "exception", 0
+            n_solves += 1
+            total_iter += iters
+            cand = self._unpack(sol, status, iters, p, eq, terminal, x, r, label, cost_weight)
+            if best is None or (cand.success and (not best.success or cand.nlp_objective < best.nlp_objective
+                                                  - 1e-9 * (1.0 + abs(best.nlp_objective)))):
+                best = cand
+            if label == "shifted+dual" and not cand.success and self.second_guess:
+                attempts.append(cold())  # the dual warm start failed: try once more from the cold guess
+        best.iterations, best.n_solves = total_iter, n_solves
+        best.solve_time = time.perf_counter() - t0
+        self._warm = best if best.success else None  # a failure leaves no stale warm start behind
+        self.last = best
+        return best
+
+    def _failed(self, status: str, t0: float, x, r, terminal, eq) -> MPCSolution:
+        """A failed solution (no solve made); the warm start is discarded."""
+        Np = self.horizon
+        sol = MPCSolution(u0=np.full(2, np.nan), u_plan=np.full((Np, 2), np.nan),
+                          y_plan=np.full(Np + 1, np.nan), x_terminal=np.full(self.m.nx, np.nan),
+                          objective=math.nan, penalty=math.nan, status=status, success=False, iterations=0,
+                          solve_time=time.perf_counter() - t0, terminal_violation=math.nan,
+                          terminal_relaxed=False, terminal=terminal, r=float(r),
+                          x0=np.asarray(x, dtype=float),
+                          equilibrium=eq, n_solves=0)
+        self._warm = None
+        self.last = sol
+        return sol
+
+    def _unpack(self, sol, status, iters, p, eq, terminal, x, r, label, cost_weight) -> MPCSolution:
+        """MPCSolution from an nlpsol result, with the finiteness and terminal checks."""
+        Np, V, G = self.horizon, self.ocp.V, self.ocp.G
+        ok = sol is not None and status in SUCCESS_STATUSES
+        U, y, xN = np.full((Np, 2), np.nan), np.full(Np + 1, np.nan), np.full(self.m.nx, np.nan)
+        stage = pen = viol = lam_term = math.nan
+        w = lam_x = lam_g = None
+        if sol is not None:
+            w = np.array(sol["x"]).ravel()
+            lam_x, lam_g = np.array(sol["lam_x"]).ravel(), np.array(sol["lam_g"]).ravel()
+            if np.all(np.isfinite(w)):
+                U = V.get(w, "U").T.copy()
+                y_, x_N, stage_, pen_ = self.ocp.evaluate(w, p)
+                y, xN, stage, pen = np.array(y_).ravel(), np.array(x_N).ravel(), float(stage_), float(pen_)
+                viol = float(np.max(np.abs(xN - eq.x)))
+            if np.all(np.isfinite(lam_g)):
+                lam = lam_g[G.slices["term"]]
+                lam = lam if len(lam) == len(self.ocp.soft) else lam[self.ocp.soft]  # the softened rows
+                lam_term = float(np.max(np.abs(lam), initial=0.0))
+            finite = (all(np.all(np.isfinite(v)) for v in (w, lam_x, lam_g, U, y, xN))
+                      and math.isfinite(stage + viol))
+            if ok and not finite:
+                status, ok = "nonfinite_solution", False
+        u0 = np.clip(U[0], 0.0, 1.0)
+        return MPCSolution(u0=u0, u_plan=U, y_plan=y, x_terminal=xN, objective=stage, penalty=pen,
+                           status=status, success=ok,
+                           iterations=iters, solve_time=math.nan, terminal_violation=viol,
+                           terminal_relaxed=bool(ok and viol > TERMINAL_TOL), terminal=terminal, r=float(r),
+                           x0=x, equilibrium=eq, lam_terminal=lam_term, start=label, cost_weight=cost_weight,
+                           w=w, lam_x=lam_x, lam_g=lam_g)
+
+    # -- closed loop (tcu_lib.simulate protocol) -----------------------------------------------------------
+    def step(self, x: Any, r: float) -> tuple[float, float]:
+        """One controller tick: solve eq. (16) from state ``x`` for reference ``r``; return eq. (17).
+
+        Parameters
+        ----------
+        x : array_like (nx,) or None
+            The state estimate of this tick (from :meth:`make_estimator`'s estimator); None while the
+            estimator has no state (no finite measurement yet): then the fallback input, no solve.
+        r : float
+            Reference at this tick [degC].
+
+        Returns
+        -------
+        (u_heat, u_cool) : tuple of float
+            In [0, 1]^2. Never raises for solver, model or reference trouble: :attr:`event` names the
+            fallback (module notes), :attr:`fallback` flags it and :attr:`info` holds the numbers of the tick.
+            In strict mode a programming error propagates.
+        """
+        t0 = time.perf_counter()
+        events: list[str] = []
+        flags = Fallback.NONE
+        info: dict[str, float] = dict.fromkeys(self._INFO_KEYS, math.nan)
+        u, sol = None, None
+        try:
+            r = float(r)
+            if not math.isfinite(r):
+                events.append(f"nonfinite_reference: r = {r}; no solve")
+                flags |= Fallback.BAD_REFERENCE
+            elif x is not None:
+                lo, hi = self.r_range
+                if not lo <= r <= hi:
+                    rc = min(max(r, lo), hi)
+                    events.append(f"reference_out_of_range: r = {r:g} outside [{lo:g}, {hi:g}], clipped to "
+                                  f"{rc:g}")
+                    r = rc
+                eq = self.equilibrium(r)
+                if not eq.reachable:
+                    events.append(f"unreachable_reference: r = {r:g}; targeting the least-cost steady state "
+                                  f"y_eq = {eq.y:.2f} (closest steady output {eq.gap:.2f} K away)")
+                info.update(r_used=r, y_eq=eq.y, u_eq_heat=float(eq.u[0]), u_eq_cool=float(eq.u[1]),
+                            reachable=float(eq.reachable))
+                sol = self.solve(x, r, x_eq=eq)
+                if sol.success:
+                    u = sol.u0
+                    self._plan, self._plan_age = sol, 0
+                    if sol.terminal_relaxed:
+                        events.append(f"terminal_relaxed: max |x_Np - x_eq| = {sol.terminal_violation:.3g} "
+                                      f"(the step is too large for the horizon)")
+                else:
+                    events.append(f"solver_failed: {sol.status}")
+                    flags |= Fallback.SOLVER_FAILED
+        except Exception as exc:  # noqa: BLE001 - the closed loop must never see an exception from here
+            if self.strict and is_programming_error(exc):
+                raise
+            self._warm = None
+            sol = None
+            if is_programming_error(exc):
+                events.append(f"programming_error: {type(exc).__name__}: {exc}")
+                flags |= Fallback.PROGRAMMING_ERROR
+            else:
+                events.append(f"mpc_error: {type(exc).__name__}: {exc}")
+                flags |= Fallback.CONTROLLER_ERROR
+        if u is None:
+            u, kind = self._fallback(events)
+            flags |= kind
+        u = snap_inputs(u)
+        if sol is not None:
+            info.update(ipopt_time=sol.solve_time, iterations=float(sol.iterations), objective=sol.objective,
+                        penalty=sol.penalty, success=float(sol.success), status_code=float(sol.status_code),
+                        terminal_violation=sol.terminal_violation,
+                        terminal_relaxed=float(sol.terminal_relaxed), lam_terminal=sol.lam_terminal,
+                        n_solves=float(sol.n_solves), y_pred=float(sol.y_plan[1]))
+        else:
+            info.update(success=0.0, status_code=float(STATUS_CODES["not_solved"]), iterations=0.0,
+                        n_solves=0.0)
+        info["solve_time"] = time.perf_counter() - t0
+        self.info = info
+        self.event = "; ".join(events)
+        self.fallback = flags
+        return float(u[0]), float(u[1])
+
+    def applied(self, u: Any) -> None:
+        """The loop reports the input it kept (:class:`tcu_lib.protocols.Controller`).
+
+        Nothing to do: the MPC keeps no record of past inputs (its estimator receives them from the loop),
+        and its warm start and fallback plan stay valid whichever input acted.
+        """
+
+    def _fallback(self, events: list[str]) -> tuple[np.ndarray, Fallback]:
+        """Next input of the last successful plan while it is younger than the horizon, else SAFE_INPUT."""
+        self._plan_age += 1
+        plan = self._plan
+        if plan is not None and self._plan_age < self.horizon:
+            events.append(f"fallback: input {self._plan_age} of the last successful plan")
+            return plan.u_plan[self._plan_age], Fallback.PLAN
+        events.append(f"fallback: safe input {SAFE_INPUT}")
+        return np.array(SAFE_INPUT), Fallback.SAFE_INPUT

@@ -1,0 +1,207 @@
+r"""The optimal control problem of eq. (16) as one CasADi NLP, built once per model, horizon and formulation.
+
+.. math::  \min_{\bar u, \bar x} \sum_{i=0}^{N_p-1} l(g(\bar x_i), \bar u_i, r) \quad \text{s.t.} \quad
+           \bar x_0 = x, \ \bar x_{i+1} = f(\bar x_i, \bar u_i), \ \bar u_i \in \mathcal U, \
+           \bar x_{N_p} = x^{eq}
+
+with the terminal equality softened into an exact l1 penalty (:mod:`tcu_lib.control.mpc` explains why).
+The parameters :math:`p = (x, r, x^{eq}, \rho, w)` change from solve to solve. Formulations
+(:data:`FORMULATIONS`), all the same problem:
+
+* ``"multiple_shooting"`` (the paper's form): every state is a decision variable, with the dynamics as
+  equality constraints (852 variables for the NNARX).
+* ``"lifted"`` (default). NNARX: only the inputs and the predicted outputs are variables; each NNARX state
+  is a *selection* of measured past data and variables (:mod:`tcu_lib.control.lifted`). Linear model: the
+  states are eliminated (the condensed QP in the 60 inputs).
+* ``"single_shooting"``: the states eliminated by the recursion, for either model.
+"""
+
+from __future__ import annotations
+
+from typing import TYPE_CHECKING
+
+import casadi as ca
+import numpy as np
+
+from .cost import stage_cost
+from .equilibrium import Equilibrium
+from .lifted import lifted_hessian, lifted_jacobian, lifted_x_index, lifted_z_index
+from .prediction import PredictionModel
+
+if TYPE_CHECKING:
+    from .solution import MPCSolution
+
+#: Formulations of eq. (16).
+FORMULATIONS = ("lifted", "multiple_shooting", "single_shooting")
+#: Derivatives of the lifted NNARX problem: hand-written in matrix form, or CasADi's automatic ones.
+DERIVATIVES = ("hand", "casadi")
+
+
+class Blocks:
+    """Named blocks of a flat vector (decision variables or constraints): offsets, packing, unpacking."""
+
+    def __init__(self):
+        self.slices: dict[str, slice] = {}
+        self.shapes: dict[str, tuple[int, int]] = {}
+        self.n = 0
+
+    def add(self, name: str, rows: int, cols: int = 1) -> None:
+        self.slices[name] = slice(self.n, self.n + rows * cols)
+        self.shapes[name] = (rows, cols)
+        self.n += rows * cols
+
+    def get(self, v: np.ndarray, name: str) -> np.ndarray:
+        """Block ``name`` of the flat vector ``v`` as a (rows, cols) array (CasADi's column-major order)."""
+        return np.reshape(v[self.slices[name]], self.shapes[name], order="F")
+
+    def put(self, v: np.ndarray, name: str, value) -> None:
+        v[self.slices[name]] = np.reshape(np.asarray(value, dtype=float), self.shapes[name]).ravel(order="F")
+
+
+class OCP:
+    r"""One NLP of eq. (16), built once; parameters p = [x (nx), r, x_eq (nx), rho, w] (w: stage-cost factor).
+
+    Decision blocks: ``U`` (2, Np) always; ``Y`` (1, Np) = :math:`\bar y_1..\bar y_{N_p}` (lifted NNARX) or
+    ``X`` (nx, Np+1) (multiple shooting) or nothing (single shooting / condensed); the terminal slacks ``sp``,
+    ``sm`` (one per *softened* entry of :math:`\bar x_{N_p}`). Constraint blocks: ``dyn`` (the model) and
+    ``term`` (:math:`\bar x_{N_p} - x^{eq} = s^+ - s^-` on the softened entries, ``= 0`` on the others).
+
+    Softened entries: all of the linear model's state; the *output* entries of the NNARX state. The input
+    entries of the NNARX terminal state are the last N planned inputs, and :math:`u^{eq} \in \mathcal U`, so
+    they can always be met: they stay hard (in the lifted form as bounds :math:`\bar u_i = u^{eq}` for
+    :math:`i \ge N_p - N`, which IPOPT removes from the problem).
+    """
+
+    def __init__(self, m: PredictionModel, Np: int, lam: float, formulation: str, derivatives: str = "hand"):
+        self.m, self.Np, self.lam, self.formulation = m, Np, lam, formulation
+        nx, nu = m.nx, m.nu
+        self.soft = m.soft_entries  # indices of the softened entries of x_Np
+        ns = len(self.soft)
+        self.np_ = 2 * nx + 3
+        p = ca.SX.sym("p", self.np_)
+        x0, r, x_eq, rho, w_cost = p[0:nx], p[nx], p[nx + 1:2 * nx + 1], p[2 * nx + 1], p[2 * nx + 2]
+        self.lifted = formulation == "lifted" and m.kind == "nnarx"
+        V = Blocks()
+        V.add("U", nu, Np)
+        if self.lifted:
+            V.add("Y", 1, Np)
+        elif formulation == "multiple_shooting":
+            V.add("X", nx, Np + 1)
+        V.add("sp", ns)
+        V.add("sm", ns)
+        self.V = V
+        w = ca.SX.sym("w", V.n)
+        blk = {name: ca.reshape(w[s], *V.shapes[name]) for name, s in V.slices.items()}
+        U, sp, sm = blk["U"], blk["sp"], blk["sm"]
+
+        if self.lifted:
+            # z_i = [x_i; u_i] as indices into [w; p]: x_i = [y_{i-N+1}; u_{i-N}; ...; y_i; u_{i-1}] (eq. 7)
+            # is a selection of measured past data (in p, from x) and decision variables (Y, U)
+            self.z_index = lifted_z_index(m.N, Np, V, V.n)
+            wp = ca.vertcat(w, p)
+            y_path = [x0[nx - 3]] + [blk["Y"][i] for i in range(Np)]  # y_0 (measured) .. y_Np
+            # y_{i+1} = eta(x_i, u_i), i = 0..Np-1  (eq. 6; the shift part of eq. 8 is the selection above)
+            dyn = ca.vertcat(*[blk["Y"][i] - m.eta(wp[idx[:nx]], wp[idx[nx:]]) for i, idx in
+                               enumerate(self.z_index)])
+            x_N = wp[lifted_x_index(m.N, Np, V, V.n)]
+            # input entries of x_Np: bounds (see bounds()); output entries: rows with slacks
+            term = x_N[self.soft] - x_eq[self.soft] - sp + sm
+        else:
+            if formulation == "multiple_shooting":
+                X = blk["X"]
+                # x_0 = x (16b); x_{i+1} = f(x_i, u_i) (16c)
+                dyn = ca.vertcat(X[:, 0] - x0, *[X[:, i + 1] - m.f(X[:, i], U[:, i]) for i in range(Np)])
+                xs = [X[:, i] for i in range(Np + 1)]
+            else:  # single shooting / condensed: x_{i+1} = f(x_i, u_i) substituted
+                xs = [x0]
+                for i in range(Np):
+                    xs.append(m.f(xs[-1], U[:, i]))
+                dyn = ca.SX(0, 1)
+            y_path = [m.g(xi) for xi in xs]
+            x_N = xs[-1]
+            E = np.zeros((nx, ns))
+            E[self.soft, np.arange(ns)] = 1.0
+            # (16e), softened entries: x_Np - x_eq = s+ - s-
+            term = x_N - x_eq - ca.DM(E) @ (sp - sm)
+        G = Blocks()
+        # dyn as (rows, stages): one output per stage (lifted), [x_0 - x, x_{i+1} - f] (multiple shooting)
+        G.add("dyn", *((1, Np) if self.lifted else (nx, Np + 1) if formulation == "multiple_shooting"
+                       else (0, 0)))
+        G.add("term", term.numel())
+        self.G = G
+        # (16a): sum_{i=0}^{Np-1} l(g(x_i), u_i, r), eq. (14)
+        stage = sum(stage_cost(y_path[i], U[:, i], r, lam) for i in range(Np))
+        penalty = rho * (ca.sum1(sp) + ca.sum1(sm))
+        self.nlp = {"x": w, "p": p, "f": w_cost * stage + penalty, "g": ca.vertcat(dyn, term)}
+        # evaluation of a solution: outputs y_0..y_Np, terminal state, both cost parts
+        self.evaluate = ca.Function("ocp_evaluate", [w, p], [ca.vertcat(*y_path), x_N, stage, penalty],
+                                    ["w", "p"], ["y", "x_N", "stage", "penalty"])
+        # open-loop rollout x_1..x_Np under a given input sequence (for consistent initial guesses)
+        self.rollout = m.f.mapaccum("rollout", Np)
+        self.outputs = m.g.map(Np)
+        # hand-written derivatives of the lifted NNARX problem (matrix form; the tests compare them with
+        # CasADi's own derivatives of self.nlp); derivatives="casadi" keeps CasADi's
+        self.options: dict = {}
+        if self.lifted and derivatives == "hand":
+            self.options = {"jac_g": lifted_jacobian(m, self), "hess_lag": lifted_hessian(m, self)}
+
+    # -- vectors for nlpsol ---------------------------------------------------------------------------------
+    def param(self, x0, r, x_eq, rho, w_cost) -> np.ndarray:
+        return np.concatenate([x0, [r], x_eq, [rho, w_cost]])
+
+    def bounds(self, hard: bool, eq: Equilibrium) -> tuple[np.ndarray, np.ndarray]:
+        V = self.V
+        lbx = np.full(V.n, -np.inf)
+        ubx = np.full(V.n, np.inf)
+        lo, hi = np.zeros((2, self.Np)), np.ones((2, self.Np))  # (16d): u in [0, 1]^2
+        if self.lifted:
+            # input entries of x_Np = x_eq: the last N inputs equal u_eq (bounds lb = ub)
+            lo[:, self.Np - self.m.N:] = hi[:, self.Np - self.m.N:] = eq.u[:, None]
+        lbx[V.slices["U"]], ubx[V.slices["U"]] = lo.ravel(order="F"), hi.ravel(order="F")
+        for s in ("sp", "sm"):
+            lbx[V.slices[s]] = 0.0
+            ubx[V.slices[s]] = 0.0 if hard else np.inf  # hard: slacks fixed to 0, eq. (16e) exactly
+        return lbx, ubx
+
+    def guess(self, x0: np.ndarray, U: np.ndarray, eq: Equilibrium, hard: bool) -> np.ndarray:
+        """Primal guess from an input plan U (Np, 2): the model's rollout from x0 fills the states/outputs."""
+        U = np.clip(np.asarray(U, dtype=float), 0.0, 1.0).copy()
+        if self.lifted:
+            U[self.Np - self.m.N:] = eq.u  # the fixed terminal inputs
+        X = np.array(self.rollout(x0, U.T))  # (nx, Np): x_1 .. x_Np
+        w = np.zeros(self.V.n)
+        self.V.put(w, "U", U.T)
+        if "Y" in self.V.slices:
+            self.V.put(w, "Y", np.array(self.outputs(X)))
+        if "X" in self.V.slices:
+            self.V.put(w, "X", np.column_stack([x0, X]))
+        if not hard:
+            d = (X[:, -1] - eq.x)[self.soft]
+            self.V.put(w, "sp", np.maximum(d, 0.0))
+            self.V.put(w, "sm", np.maximum(-d, 0.0))
+        return w
+
+    def shift(self, prev: MPCSolution, x0: np.ndarray, eq: Equilibrium) -> tuple[np.ndarray, ...]:
+        """The previous solution shifted by one step with the equilibrium appended (primal, multipliers)."""
+        V, G = self.V, self.G
+        w, lam_x, lam_g = prev.w.copy(), prev.lam_x.copy(), prev.lam_g.copy()
+
+        def shift_cols(vec, blocks, name, last=None):
+            A = blocks.get(vec, name)
+            blocks.put(vec, name, np.column_stack([A[:, 1:], A[:, -1] if last is None else last]))
+
+        shift_cols(w, V, "U", eq.u)
+        shift_cols(lam_x, V, "U")
+        if "Y" in V.slices:
+            shift_cols(w, V, "Y", [eq.y])
+            shift_cols(lam_g, G, "dyn")
+        if "X" in V.slices:
+            shift_cols(w, V, "X", eq.x)
+            X = V.get(w, "X")
+            X[:, 0] = x0  # so that x_0 = x (16b) holds at the guess
+            V.put(w, "X", X)
+            # dyn = [x_0 - x, x_1 - f(x_0, u_0), ...]: shift the per-step blocks after the first
+            D = G.get(lam_g, "dyn")
+            D[:, 1:] = np.column_stack([D[:, 2:], D[:, -1]])
+            G.put(lam_g, "dyn", D)
+        return w, lam_x, lam_g

@@ -1,0 +1,117 @@
+"""The prediction model of the MPC: what eqs. (15)-(16) need from either identified model.
+
+Both controllers share one code path; only f and g differ, as in the paper. :class:`PredictionModel` wraps a
+:class:`~tcu_lib.models.linear.LinearModel` or an :class:`~tcu_lib.models.nnarx.NNARX` and gives the MPC
+CasADi functions f, g (and the NNARX's eta), the sizes, the structure of a steady state and, for the
+NNARX, its weights as named float64 arrays (:class:`NNARXWeights`, used by the lifted derivatives).
+"""
+
+from __future__ import annotations
+
+import math
+from typing import Any, NamedTuple
+
+import numpy as np
+import torch
+
+from ..models.linear import LinearModel
+from ..models.nnarx import NNARX
+from ..settings import MODEL_PERIOD_S
+
+
+class NNARXWeights(NamedTuple):
+    """Weights and scaling of a one-output NNARX as float64 numpy (eqs. 9-10; scaled = (v - bias) / scale)."""
+
+    W1: np.ndarray  #: input weights of the hidden layer (hidden, n_u)
+    U1: np.ndarray  #: state weights of the hidden layer (hidden, nx)
+    b1: np.ndarray  #: hidden bias (hidden,)
+    U0: np.ndarray  #: output weights, flattened (hidden,)
+    b0: float  #: output bias
+    x_bias: np.ndarray  #: state scaling (nx,)
+    x_scale: np.ndarray
+    u_bias: np.ndarray  #: input scaling (n_u,)
+    u_scale: np.ndarray
+    y_bias: float  #: output scaling
+    y_scale: float
+
+
+class PredictionModel:
+    """What the MPC needs from a model: CasADi f, g (and eta), sizes, steady-state structure, weights.
+
+    Parameters
+    ----------
+    model : LinearModel or NNARX
+        With ``dt`` equal to the MPC period (6 s); an NNARX with one output and two inputs.
+
+    Attributes
+    ----------
+    kind : {"linear", "nnarx"}
+    f, g, eta : casadi.Function
+        :math:`x_{k+1} = f(x_k, u_k)`, :math:`y_k = g(x_k)`, and for the NNARX
+        :math:`y_{k+1} = \\eta(x_k, u_k)`.
+    nx, nu : int
+        State and input sizes.
+    N : int or None
+        The NNARX's window length (None for the linear model).
+    soft_entries : list of int
+        Entries of the terminal state the soft terminal constraint may relax: the whole state of eq. (4);
+        the outputs :math:`y_{k-N+1..k}` of eq. (7) (its input entries can always be met).
+    default_r_range : (float, float)
+        References the model can be trusted with: the NNARX's training output range (its scaling; outside it
+        the network extrapolates), unbounded for the linear model.
+    """
+
+    def __init__(self, model: Any) -> None:
+        if isinstance(model, LinearModel):
+            self.kind = "linear"
+        elif isinstance(model, NNARX):
+            self.kind = "nnarx"
+            if model.n_y != 1 or model.n_u != 2:
+                raise ValueError(f"MPC: the NNARX must have n_y = 1 (T_feed) and n_u = 2 (u_heat, u_cool), "
+                                 f"got n_y={model.n_y}, n_u={model.n_u}")
+        else:
+            raise ValueError(f"MPC: model must be a tcu_lib.models.linear.LinearModel or a "
+                             f"tcu_lib.models.nnarx.NNARX, got {type(model).__name__}")
+        if not math.isclose(float(model.dt), MODEL_PERIOD_S):
+            raise ValueError(f"MPC: model.dt must be {MODEL_PERIOD_S:g} s (the controller period), got "
+                             f"{model.dt!r}")
+        self.model = model
+        fns = model.to_casadi()
+        self.f, self.g, self.eta = fns["f"], fns["g"], fns.get("eta")
+        self.nx, self.nu = int(model.nx), 2
+        self.N: int | None = model.N if isinstance(model, NNARX) else None
+        self.soft_entries = list(range(self.nx)) if self.kind == "linear" else list(range(0, self.nx, 3))
+        self.default_r_range = (-math.inf, math.inf)
+        if self.kind == "nnarx" and model.scaling_fitted:
+            w = self.weights()
+            self.default_r_range = (w.y_bias - w.y_scale, w.y_bias + w.y_scale)
+
+    def weights(self) -> NNARXWeights:
+        """The NNARX's weights and scaling (:class:`NNARXWeights`)."""
+        mdl = self.model
+        if not isinstance(mdl, NNARX):
+            raise ValueError("PredictionModel.weights: only an NNARX has network weights")
+        a = lambda t: t.detach().to(dtype=torch.float64).cpu().numpy().copy()
+        return NNARXWeights(W1=a(mdl.W1), U1=a(mdl.U1), b1=a(mdl.b1), U0=a(mdl.U0).ravel(),
+                            b0=float(a(mdl.b0)[0]), x_bias=a(mdl.x_bias), x_scale=a(mdl.x_scale),
+                            u_bias=a(mdl.u_bias), u_scale=a(mdl.u_scale), y_bias=float(a(mdl.y_bias)[0]),
+                            y_scale=float(a(mdl.y_scale)[0]))
+
+    def x_of(self, y: float, u: Any) -> np.ndarray:
+        """State of the steady state with output y and input u (eq. 4: [y, y]; eq. 7: [y; u] N times)."""
+        if self.N is None:
+            return np.array([y, y], dtype=float)
+        return np.tile(np.concatenate([[y], np.asarray(u, dtype=float)]), self.N)
+
+    def y_of(self, x: Any) -> float:
+        """Output g(x)."""
+        return float(self.g(np.asarray(x, dtype=float)))
+
+    def steady_residual(self, y: float, u: Any) -> float:
+        """eta([y; u; ...; y; u], u) - y: zero iff y is a steady output for the input u (NNARX)."""
+        return float(self.eta(self.x_of(y, u), np.asarray(u, dtype=float))) - y
+
+
+def as_prediction_model(model: Any) -> PredictionModel:
+    """``model`` wrapped in a :class:`PredictionModel` (or itself if it already is one)."""
+    return model if isinstance(model, PredictionModel) else PredictionModel(model)

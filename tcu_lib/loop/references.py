@@ -1,0 +1,109 @@
+"""Piecewise-constant reference profiles for data collection and experiments.
+
+The paper's PI data collection tracks a piecewise-constant reference "chosen to generate an informative
+data set" (Section III-A): in closed loop the data are informative when the reference is persistently
+exciting (Ljung 1999, Thm. 13.2). :func:`random_steps` draws such references: levels uniform over the
+operating range and hold times uniform between a few loop time constants and several minutes. A random
+step sequence with varying hold times has a continuous spectrum from 1/(longest hold) up to about
+1/(shortest hold), so it excites the plant at every frequency its 6 s model must capture; the uniform levels
+spread the data over the temperature range where the cooling gain changes.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+
+
+@dataclass(frozen=True)
+class Steps:
+    """A piecewise-constant reference ``r(t)``.
+
+    Parameters
+    ----------
+    times : sequence of float
+        Start time of each level [s]; the first must be 0 and the times strictly increasing.
+    levels : sequence of float
+        Reference value of each segment [degC].
+    duration : float
+        Total length [s]; ``r(t)`` is defined on ``[0, duration)``.
+    """
+
+    times: tuple[float, ...]
+    levels: tuple[float, ...]
+    duration: float
+
+    def __post_init__(self):
+        t = np.asarray(self.times, dtype=float)
+        v = np.asarray(self.levels, dtype=float)
+        if len(t) == 0 or len(t) != len(v):
+            raise ValueError(f"Steps: times and levels must be non-empty and of equal length, got {len(t)} "
+                             f"and {len(v)}")
+        if not np.all(np.isfinite(t)) or t[0] != 0.0 or np.any(np.diff(t) <= 0):
+            raise ValueError(f"Steps: times must be finite, start at 0 and increase, got {t.tolist()}")
+        if not np.all(np.isfinite(v)):
+            raise ValueError("Steps: levels must be finite")
+        if not np.isfinite(self.duration):
+            raise ValueError(f"Steps: duration must be finite, got {self.duration}")
+        if not self.duration > t[-1]:
+            raise ValueError(f"Steps: duration {self.duration} must exceed the last step time {t[-1]}")
+        object.__setattr__(self, "times", tuple(float(x) for x in t))
+        object.__setattr__(self, "levels", tuple(float(x) for x in v))
+
+    def __call__(self, t: float) -> float:
+        """Reference at time ``t`` [s] (the level of the last step at or before ``t``)."""
+        i = int(np.searchsorted(self.times, t, side="right")) - 1
+        return self.levels[max(i, 0)]
+
+    def sample(self, period_s: float = 1.0) -> np.ndarray:
+        """Values at ``0, period_s, 2 period_s, ...`` up to ``duration`` (exclusive)."""
+        t = np.arange(0.0, self.duration, period_s)
+        idx = np.searchsorted(self.times, t, side="right") - 1
+        return np.asarray(self.levels)[idx]
+
+
+def random_steps(rng: np.random.Generator, duration_s: float, low: float, high: float,
+                 hold_min_s: float, hold_max_s: float, start: float | None = None,
+                 min_jump: float = 2.0, quantum_s: float = 6.0) -> Steps:
+    """Draw a persistently exciting random step reference.
+
+    Parameters
+    ----------
+    rng : numpy.random.Generator
+        Source of randomness (seeded by the caller).
+    duration_s : float
+        Length of the profile [s].
+    low, high : float
+        Range of the levels [degC].
+    hold_min_s, hold_max_s : float
+        Range of the hold time of each level [s], before rounding up to ``quantum_s`` (so a hold can exceed
+        ``hold_max_s`` by less than one quantum); the last level is cut at ``duration_s``.
+    start : float, optional
+        First level [degC]; drawn like the others when omitted.
+    min_jump : float
+        Smallest step between consecutive levels [K], so every step excites the plant.
+    quantum_s : float
+        Step times are multiples of this [s] (6 s: steps fall on the MPC/identification grid).
+
+    Returns
+    -------
+    Steps
+    """
+    if not (high > low and hold_max_s >= hold_min_s > 0 and duration_s > 0):
+        raise ValueError("random_steps: need high > low, hold_max_s >= hold_min_s > 0, duration_s > 0")
+    if min_jump >= high - low:
+        raise ValueError(f"random_steps: min_jump {min_jump} K must be below the range {high - low} K")
+    times, levels = [0.0], [float(start) if start is not None else round(float(rng.uniform(low, high)), 1)]
+    t = 0.0
+    while True:
+        t += quantum_s * np.ceil(rng.uniform(hold_min_s, hold_max_s) / quantum_s)
+        if t >= duration_s:
+            break
+        while True:
+            level = float(rng.uniform(low, high))
+            if abs(level - levels[-1]) >= min_jump:
+                break
+        times.append(t)
+        levels.append(round(level, 1))
+    return Steps(tuple(times), tuple(levels), float(duration_s))

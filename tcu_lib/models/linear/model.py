@@ -1,0 +1,460 @@
+r"""The paper's linear TCU model, eq. (4), with its noise model and its filterpy Kalman filter.
+
+Model (paper eq. 4), one step per resampled row, :math:`\tau_t = 6` s:
+
+.. math::
+
+    x_{k+1} = A x_k + B u_k + n_k, \qquad y_k = C x_k + n^y_k,
+
+    A = \begin{bmatrix} 1 & 0 \\ a & 1-a \end{bmatrix}, \quad
+    B = \begin{bmatrix} b_h & b_c \\ 0 & 0 \end{bmatrix}, \quad
+    C = \begin{bmatrix} 0 & 1 \end{bmatrix},
+
+with :math:`u_k = [u^{heat}_k, u^{cool}_k]'`, :math:`y_k = T^{feed}_k`, process noise
+:math:`n_k = [n_1, n_2]' \sim \mathcal N(0, Q)` and measurement noise :math:`n^y_k \sim \mathcal N(0, R)`.
+:math:`x^1` is an integrator (the heater/cooler side temperature), :math:`x^2` the feed temperature.
+
+The likelihood and its filter conventions are in :mod:`~tcu_lib.models.linear.likelihood`, the
+maximum-likelihood fit in :mod:`~tcu_lib.models.linear.fit`; ``docs/linear_mle.md`` explains both.
+The model file (:meth:`LinearModel.save`) is JSON with the fields, the fit's report and the SHA-256 of the
+data files it was fitted on.
+"""
+
+from __future__ import annotations
+
+import json
+import math
+from collections.abc import Sequence
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any
+
+import casadi as ca
+import numpy as np
+import pandas as pd
+from filterpy.kalman import KalmanFilter
+
+from ... import io, paths
+from ...settings import MODEL_PERIOD_S
+from .likelihood import Innovations, _kf_roll, _nll_expr, _Record, _records, _s0, _validate
+
+#: Value of the ``kind`` field of a saved linear model (other model kinds use other values).
+KIND = "tcu_lib.linear.LinearModel"  # a format tag, kept from the first release of the file format
+#: Version of the JSON layout written by :meth:`LinearModel.save`.
+FORMAT_VERSION = 1
+#: Default initial covariance P_0 = P0_SCALE * I [K^2]: a 10 K standard deviation for both states.
+P0_SCALE = 100.0
+#: Default burn-in: samples at the start of each experiment that are filtered but not counted [-].
+BURN_IN = 10
+#: Names of the six estimated parameters, in the order of fit_info["covariance"].
+PARAM_NAMES = ("a", "b_h", "b_c", "q1", "q2", "R")
+
+# --------------------------------------------------------------------------------------------------------
+# Validation of model fields (constructor and load share it)
+# --------------------------------------------------------------------------------------------------------
+
+
+def _real(v: Any, name: str, where: str) -> float:
+    is_number = isinstance(v, (int, float, np.integer, np.floating)) and not isinstance(v, bool)
+    if not is_number or not math.isfinite(v):
+        raise ValueError(f"{where}field {name!r}: expected a finite number, got {v!r}")
+    return float(v)
+
+
+def _spd(v: Any, name: str, where: str) -> np.ndarray:
+    try:
+        M = np.array(v, dtype=float)
+    except (TypeError, ValueError):
+        raise ValueError(f"{where}field {name!r}: expected a 2x2 matrix of numbers, got {v!r}") from None
+    if M.shape != (2, 2) or not np.all(np.isfinite(M)):
+        raise ValueError(f"{where}field {name!r}: expected a finite 2x2 matrix, got shape {M.shape}")
+    if not np.allclose(M, M.T, rtol=1e-12, atol=0.0):
+        raise ValueError(f"{where}field {name!r}: must be symmetric, got {M.tolist()}")
+    if np.linalg.eigvalsh(M)[0] <= 0:
+        raise ValueError(f"{where}field {name!r}: must be positive definite, eigenvalues "
+                         f"{np.linalg.eigvalsh(M).tolist()}")
+    return M
+
+
+
+# --------------------------------------------------------------------------------------------------------
+# The model
+# --------------------------------------------------------------------------------------------------------
+
+
+class _KalmanFilterEq4(KalmanFilter):
+    """filterpy's KalmanFilter; ``predict`` also takes ``u`` as a flat (2,) array.
+
+    filterpy keeps ``x`` as a (2, 1) column; ``predict(u=...)`` with a flat (2,) ``u`` would broadcast
+    ``F x + B u`` to a (2, 2) array silently. Reshaping ``u`` to a column here removes that trap; nothing else
+    changes.
+    """
+
+    def predict(self, u=None, B=None, F=None, Q=None):
+        """filterpy's ``KalmanFilter.predict`` (x = Fx + Bu, P = FPF' + Q) with ``u`` made a column."""
+        if u is not None:
+            u = np.asarray(u, dtype=float).reshape(-1, 1)
+        super().predict(u=u, B=B, F=F, Q=Q)
+
+
+@dataclass(eq=False)  # eq=False: a field-wise == on numpy arrays would be ambiguous
+class LinearModel:
+    r"""The linear model of paper eq. (4) with its noise model.
+
+    .. math::
+
+        x^1_{k+1} = x^1_k + b_h u^{heat}_k + b_c u^{cool}_k + n_1, \quad
+        x^2_{k+1} = x^2_k + a (x^1_k - x^2_k) + n_2, \quad
+        T^{feed}_k = x^2_k + n_y
+
+    Parameters
+    ----------
+    a : float
+        Coupling of the feed temperature to the heater-side state, 0 < a < 1 [-].
+    b_h : float
+        Heating effect per step at full heating, > 0 [K per 6 s step].
+    b_c : float
+        Cooling effect per step at full cooling, < 0 [K per 6 s step].
+    Q : array_like (2, 2)
+        Process noise covariance of :math:`[n_1, n_2]`, symmetric positive definite [K^2].
+    R : float
+        Measurement noise variance of :math:`n_y`, > 0 [K^2].
+    dt : float
+        Sampling period [s] (6 s, paper Section III-A).
+    P0 : array_like (2, 2), optional
+        Initial covariance :math:`P_{0|-1}` of the Kalman filter [K^2]; default ``100 * I``.
+    burn_in : int
+        Samples per experiment filtered but not counted in the likelihood (default 10).
+    fit_info : dict, optional
+        Set by :func:`fit_mle`: optimiser status, iterations, sample counts, -log L, standard errors.
+
+    Notes
+    -----
+    ``nx = 2`` states ``x = [x^1, x^2]`` [degC], inputs ``u = [u_heat, u_cool]`` in [0, 1], output
+    ``y = T_feed`` [degC]. The module docstring states the filter's timing and initialisation.
+    """
+
+    a: float
+    b_h: float
+    b_c: float
+    Q: np.ndarray
+    R: float
+    dt: float = MODEL_PERIOD_S
+    P0: np.ndarray | None = None
+    burn_in: int = BURN_IN
+    fit_info: dict | None = field(default=None, compare=False)
+    #: data files of the fit as saved/loaded: [{"path": ..., "sha256": ...}] (set by :meth:`load`)
+    data_files: list = field(default_factory=list, compare=False)
+
+    nx = 2  #: state dimension (used by the MPC)
+    nu = 2  #: inputs u_heat, u_cool
+    ny = 1  #: output T_feed
+
+    def __post_init__(self) -> None:
+        self._check("")
+
+    def _check(self, where: str) -> None:
+        """Validate and normalise every field; ``where`` prefixes the messages (e.g. the file name)."""
+        self.a = _real(self.a, "a", where)
+        if not 0.0 < self.a < 1.0:
+            raise ValueError(f"{where}field 'a': must satisfy 0 < a < 1, got {self.a}")
+        self.b_h = _real(self.b_h, "b_h", where)
+        if not self.b_h > 0.0:
+            raise ValueError(f"{where}field 'b_h': heating must raise the temperature (b_h > 0), "
+                             f"got {self.b_h}")
+        self.b_c = _real(self.b_c, "b_c", where)
+        if not self.b_c < 0.0:
+            raise ValueError(f"{where}field 'b_c': cooling must lower the temperature (b_c < 0), "
+                             f"got {self.b_c}")
+        self.Q = _spd(self.Q, "Q", where)
+        self.R = _real(self.R, "R", where)
+        if not self.R > 0.0:
+            raise ValueError(f"{where}field 'R': measurement noise variance must be > 0, got {self.R}")
+        self.dt = _real(self.dt, "dt", where)
+        if not self.dt > 0.0:
+            raise ValueError(f"{where}field 'dt': sampling period must be > 0 s, got {self.dt}")
+        self.P0 = P0_SCALE * np.eye(2) if self.P0 is None else _spd(self.P0, "P0", where)
+        nb = self.burn_in
+        if isinstance(nb, bool) or not isinstance(nb, (int, np.integer)) or nb < 0:
+            raise ValueError(f"{where}field 'burn_in': expected an integer >= 0, got {self.burn_in!r}")
+        self.burn_in = int(self.burn_in)
+        if self.fit_info is not None and not isinstance(self.fit_info, dict):
+            raise ValueError(f"{where}field 'fit_info': expected an object or null, got {self.fit_info!r}")
+
+    # ---- matrices and views for other libraries ----
+
+    @property
+    def A(self) -> np.ndarray:
+        """State matrix of eq. (4), ``[[1, 0], [a, 1-a]]``."""
+        return np.array([[1.0, 0.0], [self.a, 1.0 - self.a]])
+
+    @property
+    def B(self) -> np.ndarray:
+        """Input matrix of eq. (4), ``[[b_h, b_c], [0, 0]]`` [K per step]."""
+        return np.array([[self.b_h, self.b_c], [0.0, 0.0]])
+
+    @property
+    def C(self) -> np.ndarray:
+        """Output matrix of eq. (4), ``[[0, 1]]``."""
+        return np.array([[0.0, 1.0]])
+
+    @property
+    def params(self) -> np.ndarray:
+        """The six estimated numbers ``[a, b_h, b_c, q1, q2, R]`` (``q1, q2`` = diagonal of Q)."""
+        return np.array([self.a, self.b_h, self.b_c, self.Q[0, 0], self.Q[1, 1], self.R])
+
+    def to_control(self):
+        """The model as a discrete python-control ``StateSpace`` with sampling time ``dt``."""
+        import control
+
+        return control.ss(self.A, self.B, self.C, np.zeros((1, 2)), self.dt, inputs=["u_heat", "u_cool"],
+                          outputs=["T_feed"], states=["x1", "x2"], name="linear_eq4")
+
+    def to_casadi(self) -> dict[str, ca.Function]:
+        """CasADi functions for the MPC: ``"f": (x[2], u[2]) -> x_next`` and ``"g": x -> y`` (eq. 4)."""
+        x = ca.SX.sym("x", 2)
+        u = ca.SX.sym("u", 2)
+        # x_{k+1} = A x_k + B u_k
+        x_next = ca.DM(self.A) @ x + ca.DM(self.B) @ u
+        # y_k = C x_k
+        y = ca.DM(self.C) @ x
+        return {"f": ca.Function("f", [x, u], [x_next], ["x", "u"], ["x_next"]),
+                "g": ca.Function("g", [x], [y], ["x"], ["y"])}
+
+    def kalman_filter(self, y0: float | None = None, *, x0: Any = None, P0: Any = None) -> KalmanFilter:
+        """The state estimator of the linear MPC: a filterpy ``KalmanFilter`` with this noise model.
+
+        Parameters
+        ----------
+        y0 : float, optional
+            First measurement; the filter starts at ``x = [y0, y0]'`` (the likelihood's convention).
+        x0 : array_like (2,), optional
+            Initial predicted state instead of ``[y0, y0]'``.
+        P0 : array_like (2, 2), optional
+            Initial covariance; default the model's ``P0``.
+
+        Returns
+        -------
+        filterpy.kalman.KalmanFilter
+            ``F = A``, ``B = B``, ``H = C``, ``Q = Q``, ``R = [[R]]``, ``x`` (2, 1), ``P``. Use it per
+            row k as ``kf.update(y_k)`` (then ``kf.y`` = e_k, ``kf.S`` = S_k, ``kf.x`` = x_{k|k} for the
+            MPC) and ``kf.predict(u=u_k)``. ``predict`` also accepts a flat (2,) ``u`` (see
+            ``_KalmanFilterEq4``).
+        """
+        if x0 is None:
+            if y0 is None:
+                raise ValueError("kalman_filter: give the first measurement y0 (or an initial state x0)")
+            x0 = [_real(y0, "y0", ""), float(y0)]
+        x0 = np.asarray(x0, dtype=float)
+        if x0.shape != (2,) or not np.all(np.isfinite(x0)):
+            raise ValueError(f"kalman_filter: x0 must be a finite (2,) array, got {x0!r}")
+        kf = _KalmanFilterEq4(dim_x=2, dim_z=1, dim_u=2)
+        kf.F = self.A
+        kf.B = self.B
+        kf.H = self.C
+        kf.Q = self.Q.copy()
+        kf.R = np.array([[self.R]])
+        kf.x = x0.reshape(2, 1)
+        kf.P = (self.P0 if P0 is None else _spd(P0, "P0", "kalman_filter: ")).copy()
+        return kf
+
+    # ---- simulation ----
+
+    def step(self, x: Any, u: Any) -> np.ndarray:
+        """Noise-free step of eq. (4): ``x_next = A x + B u``."""
+        return self.A @ np.asarray(x, dtype=float) + self.B @ np.asarray(u, dtype=float)
+
+    def output(self, x: Any) -> float:
+        """Noise-free output of eq. (4): ``y = C x`` [degC]."""
+        return float(np.asarray(x, dtype=float)[1])
+
+    def simulate(self, u: Any, x0: Any,
+                 rng: np.random.Generator | None = None) -> tuple[np.ndarray, np.ndarray]:
+        """Simulate eq. (4) open loop over the inputs ``u`` (N, 2).
+
+        Parameters
+        ----------
+        u : array_like (N, 2)
+            Inputs ``[u_heat, u_cool]`` per step.
+        x0 : array_like (2,)
+            Initial state [degC].
+        rng : numpy.random.Generator, optional
+            If given, process noise ~ N(0, Q) and measurement noise ~ N(0, R) are added; otherwise the
+            simulation is noise-free.
+
+        Returns
+        -------
+        x : ndarray (N + 1, 2)
+            States x_0 .. x_N.
+        y : ndarray (N,)
+            Outputs y_0 .. y_{N-1}, aligned with ``u`` (row k = (y_k, u_k)).
+        """
+        u = np.asarray(u, dtype=float)
+        if u.ndim != 2 or u.shape[1] != 2:
+            raise ValueError(f"simulate: u must have shape (N, 2), got {u.shape}")
+        x = np.empty((len(u) + 1, 2))
+        x[0] = np.asarray(x0, dtype=float)
+        if rng is None:
+            w, v = np.zeros((len(u), 2)), np.zeros(len(u))
+        else:
+            # n_k = L z_k with Q = L L' and z_k ~ N(0, I); n^y_k = sqrt(R) z'_k
+            w = rng.standard_normal((len(u), 2)) @ np.linalg.cholesky(self.Q).T
+            v = rng.standard_normal(len(u)) * math.sqrt(self.R)
+        for k in range(len(u)):
+            # x_{k+1} = A x_k + B u_k + n_k
+            x[k + 1] = self.A @ x[k] + self.B @ u[k] + w[k]
+        # y_k = C x_k + n^y_k
+        y = x[:-1, 1] + v
+        return x, y
+
+    # ---- the likelihood and its filter ----
+
+    def _records(self, experiments: Any, burn_in: int | None, x0: Any) -> list[_Record]:
+        nb = self.burn_in if burn_in is None else burn_in
+        return _records(_validate(experiments, self.dt, nb, for_fit=False), nb, x0)
+
+    def innovations(self, experiments: Any, *, burn_in: int | None = None, x0: Any = None,
+                    P0: Any = None) -> list[Innovations]:
+        """Run the likelihood's Kalman recursion over each experiment and return its innovations.
+
+        Same arguments as :meth:`log_likelihood`; one :class:`Innovations` per experiment.
+        """
+        P0 = self.P0 if P0 is None else _spd(P0, "P0", "innovations: ")
+        out = []
+        for rec in self._records(experiments, burn_in, x0):
+            s_all, o = _kf_roll(rec.n)(_s0(rec.x0, P0), rec.D, ca.repmat(ca.DM(self.params), 1, rec.n))
+            s_all, o = np.array(s_all), np.array(o)
+            # column k of s_all is the prior of row k+1; the prior of row 0 is x0
+            x_prior = np.vstack([rec.x0, s_all[0:2, :-1].T])
+            out.append(Innovations(o[0], o[1], x_prior, rec.D[3] > 0))
+        return out
+
+    def log_likelihood(self, experiments: Any, *, burn_in: int | None = None, x0: Any = None,
+                       P0: Any = None) -> float:
+        r"""Gaussian log-likelihood of the experiments, the objective of :func:`fit_mle`.
+
+        .. math::
+
+            \log L = -\tfrac12 \sum_i \sum_{k \ge n_b} \big( e_k^2 / S_k + \log S_k + \log 2\pi \big)
+
+        Parameters
+        ----------
+        experiments : DataFrame or list of DataFrame
+            Resampled experiments (columns t, T_feed, u_heat, u_cool at ``dt``).
+        burn_in : int, optional
+            Rows per experiment left out of the sum (default: the model's ``burn_in``).
+        x0 : array_like (2,) or (n_experiments, 2), optional
+            Initial predicted state(s); default ``[y_0, y_0]`` of each experiment.
+        P0 : array_like (2, 2), optional
+            Initial covariance; default the model's ``P0``.
+
+        Returns
+        -------
+        float
+            log L, including the :math:`-\tfrac12 \log 2\pi` per counted sample.
+        """
+        nb = self.burn_in if burn_in is None else burn_in
+        recs = self._records(experiments, nb, x0)
+        P0 = self.P0 if P0 is None else _spd(P0, "P0", "log_likelihood: ")
+        n = sum(rec.n - nb for rec in recs)
+        # with numeric p the CasADi graph is evaluated right away (a DM comes back)
+        nll = float(_nll_expr(recs, ca.DM(self.params), P0))
+        return -(nll + 0.5 * n * math.log(2.0 * math.pi))
+
+    def predict(self, experiment: pd.DataFrame, *, burn_in: int | None = None) -> pd.DataFrame:
+        """One-step-ahead and open-loop predictions of ``T_feed`` on one experiment.
+
+        ``y_one_step`` is the Kalman prediction :math:`C \\hat x_{k|k-1}` (uses y up to k-1).
+        ``y_open_loop`` runs the filter over the burn-in only, then simulates eq. (4) noise-free with the
+        measured inputs from :math:`\\hat x_{n_b|n_b-1}` (NaN during the burn-in).
+
+        Returns
+        -------
+        DataFrame
+            Columns ``t``, ``T_feed`` (measured), ``y_one_step``, ``y_open_loop``.
+        """
+        nb = self.burn_in if burn_in is None else burn_in
+        inn = self.innovations(experiment, burn_in=nb)[0]
+        u = experiment[["u_heat", "u_cool"]].to_numpy(dtype=float)
+        x_sim, _ = self.simulate(u[nb:], inn.x_prior[nb])
+        y_open = np.concatenate([np.full(nb, np.nan), x_sim[:-1, 1]])
+        return pd.DataFrame({"t": experiment["t"].to_numpy(dtype=float),
+                             "T_feed": experiment["T_feed"].to_numpy(dtype=float),
+                             "y_one_step": inn.x_prior[:, 1], "y_open_loop": y_open})
+
+    def summary(self) -> pd.DataFrame:
+        """Estimates and standard errors (if fitted) of ``a, b_h, b_c, q1, q2, R``."""
+        se = (self.fit_info or {}).get("std_errors", {})
+        std = [np.nan if se.get(n) is None else se[n] for n in PARAM_NAMES]
+        return pd.DataFrame({"estimate": self.params, "std_error": std}, index=list(PARAM_NAMES))
+
+    # ---- persistence ----
+
+    def to_dict(self) -> dict:
+        """JSON-ready fields (see :meth:`save`)."""
+        return {"kind": KIND, "format_version": FORMAT_VERSION, "equation": "paper eq. (4)",
+                "dt": self.dt, "a": self.a, "b_h": self.b_h, "b_c": self.b_c, "Q": self.Q.tolist(),
+                "R": self.R, "P0": self.P0.tolist(), "burn_in": self.burn_in,
+                "x0_rule": "x_{0|-1} = [y_0, y_0] per experiment", "fit_info": self.fit_info}
+
+    def save(self, path: str | Path, data_files: Sequence[str | Path] = ()) -> Path:
+        """Write the model as JSON (atomically), with the data files it was fitted on and their SHA-256.
+
+        Parameters
+        ----------
+        path : str or Path
+            Destination, e.g. ``models/linear.json``; relative paths are taken from the repository root.
+        data_files : sequence of str or Path
+            Files the model was fitted on; each must exist. Stored relative to the repository root when
+            inside it.
+
+        Returns
+        -------
+        Path
+            The written file.
+        """
+        files = io.file_records(data_files, f"LinearModel.save: {paths.resolve(path)}")
+        return io.write_json(paths.resolve(path), {**self.to_dict(), "data_files": files})
+
+    @classmethod
+    def load(cls, path: str | Path, *, verify_data: bool = False) -> LinearModel:
+        """Read a model written by :meth:`save`, validating every field.
+
+        Parameters
+        ----------
+        path : str or Path
+            The JSON file (relative paths from the repository root).
+        verify_data : bool
+            Also recompute the SHA-256 of the listed data files and require a match.
+
+        Raises
+        ------
+        ValueError
+            Naming the file and the field, on a corrupt, truncated, mismatched or stale file.
+        """
+        fp = paths.resolve(path)
+        where = f"{fp}: "
+        try:
+            obj = json.loads(fp.read_text(encoding="utf-8"))
+        except FileNotFoundError:
+            raise ValueError(f"{where}no such model file") from None
+        except (json.JSONDecodeError, UnicodeDecodeError) as err:
+            raise ValueError(f"{where}not valid JSON (truncated or corrupt file?): {err}") from None
+        if not isinstance(obj, dict):
+            raise ValueError(f"{where}expected a JSON object, got {type(obj).__name__}")
+        if obj.get("kind") != KIND:
+            raise ValueError(f"{where}field 'kind' is {obj.get('kind')!r}, expected {KIND!r} (a file of "
+                             "another model kind?)")
+        if obj.get("format_version") != FORMAT_VERSION:
+            raise ValueError(f"{where}field 'format_version' is {obj.get('format_version')!r}, expected "
+                             f"{FORMAT_VERSION}")
+        for name in ("dt", "a", "b_h", "b_c", "Q", "R", "P0", "burn_in", "fit_info", "data_files"):
+            if name not in obj:
+                raise ValueError(f"{where}field {name!r} is missing")
+        model = cls.__new__(cls)
+        for name in ("a", "b_h", "b_c", "Q", "R", "dt", "P0", "burn_in", "fit_info"):
+            setattr(model, name, obj[name])
+        model._check(where)
+        files = io.check_file_records(obj["data_files"], where, verify=verify_data)
+        model.data_files = files
+        return model

@@ -1,0 +1,158 @@
+"""Closed-loop experiments of the paper's Section V: PI vs linear MPC vs NN-MPC on the same simulated TCU.
+
+One 56-minute reference profile (:func:`experiment_profile`, piecewise constant, steps up and down across the
+operating range, not one of the identification references) is run with each controller on a plant with the
+same seed, so all three meet the same noise, drift and calibration bias. The MPCs run every 6 s on the 1 s
+modulated plant with the 3 s real-time budget; the PI runs every second, as in data collection.
+
+Computation delay (a fixed setting, so that the results table reproduces byte for byte and never depends on
+measured wall times): an MPC input computed from the measurement at :math:`t_k` acts from the next modulator
+tick, :math:`t_k + 1` s (:data:`~tcu_lib.settings.MPC_DELAY_S`); the PI's input acts at once (its computation takes
+microseconds). :func:`delay_study` reruns the NN-MPC with other delays to test the paper's remark that
+computation delay hurt NN-MPC tracking.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Callable
+
+import numpy as np
+import pandas as pd
+
+from ..control import MPC
+from ..loop.pi import PIController
+from ..loop.references import Steps
+from ..loop.simulate import run_closed_loop
+from ..models.linear import LinearModel
+from ..models.nnarx import NNARX
+from ..plant import VARIANTS, TCUPlant
+from ..protocols import Controller
+from ..settings import BUDGET_S, COST_WINDOW_MIN, HORIZON, LAMBDA, MPC_DELAY_S
+from . import metrics
+
+#: Controllers of Table 1, in the paper's order.
+CONTROLLERS = ("PI", "Linear MPC", "NN-MPC")
+
+
+def experiment_profile(quick: bool = False) -> Steps:
+    """The 56-minute test profile [degC]: steps of 8 to 20 K up and down between 40 and 65 degC.
+
+    The first level is held 5 minutes (the costs are averaged from 10 minutes on, as in the paper); each
+    later level 6 to 9 minutes, long enough to settle after the longest ramp (20 K at about 7 K/min). With
+    ``quick`` a 14-minute version with three steps (for ``make test``).
+    """
+    if quick:
+        return Steps((0.0, 240.0, 480.0, 660.0), (50.0, 58.0, 46.0, 52.0), 840.0)
+    minutes = (0, 5, 13, 21, 28, 36, 43, 50)
+    levels = (50.0, 60.0, 52.0, 65.0, 45.0, 55.0, 40.0, 48.0)
+    return Steps(tuple(60.0 * m for m in minutes), levels, 56 * 60.0)
+
+
+def controller_factories(linear: LinearModel, nnarx: NNARX, Kp: float, Ki: float, horizon: int = HORIZON,
+                         lam: float = LAMBDA) -> dict[str, Callable[[], Controller]]:
+    """One function per controller of the comparison that builds it fresh (the PI of data collection and
+    the MPC with either model); a study builds only the controllers it runs."""
+    return {"PI": lambda: PIController(Kp=Kp, Ki=Ki),
+            "Linear MPC": lambda: MPC(linear, horizon=horizon, lam=lam),
+            "NN-MPC": lambda: MPC(nnarx, horizon=horizon, lam=lam)}
+
+
+def make_controllers(linear: LinearModel, nnarx: NNARX, Kp: float, Ki: float,
+                     horizon: int = HORIZON, lam: float = LAMBDA) -> dict[str, Controller]:
+    """Fresh controllers of the comparison (all three of :func:`controller_factories`, built now)."""
+    return {name: make() for name, make in
+            controller_factories(linear, nnarx, Kp, Ki, horizon=horizon, lam=lam).items()}
+
+
+def run(controller: Controller, profile: Steps, seed: int, variant: str = "water",
+        delay: int | str | None = None, budget_s: float = BUDGET_S, faults=(),
+        progress: bool = False) -> pd.DataFrame:
+    """One closed-loop experiment on a fresh plant (all fluid at the first reference level)."""
+    if variant not in VARIANTS:
+        raise ValueError(f"run: unknown plant variant {variant!r}; expected one of {sorted(VARIANTS)}")
+    if delay is None:
+        delay = 0 if controller.period_s == 1 else MPC_DELAY_S
+    plant = TCUPlant(VARIANTS[variant], seed=seed, T0=profile.levels[0])
+    return run_closed_loop(plant, controller, profile, int(profile.duration), delay=delay, budget_s=budget_s,
+                           faults=faults, progress=progress)
+
+
+def run_all(controllers: dict, profile: Steps, seed: int, **kwargs) -> dict[str, pd.DataFrame]:
+    """:func:`run` for every controller, on plants with the same seed."""
+    return {name: run(c, profile, seed, **kwargs) for name, c in controllers.items()}
+
+
+def results_table(logs: dict[str, pd.DataFrame], lam: float = LAMBDA, t0_min: float = COST_WINDOW_MIN[0],
+                  t_end_min: float = COST_WINDOW_MIN[1], budget_s: float = BUDGET_S) -> pd.DataFrame:
+    """Table 1: tracking, energy and total cost per controller, with the paper's numbers beside ours.
+
+    Only quantities that do not depend on wall times enter (so the table is byte-reproducible), plus the
+    flag ``near_budget`` that says whether any solve took more than half of the budget.
+    """
+    rows = []
+    for name, log in logs.items():
+        c = metrics.costs(log, lam=lam, t0_min=t0_min, t_end_min=t_end_min)
+        s = metrics.solver_statistics(log, budget_s=budget_s)
+        paper = metrics.PAPER_TABLE.get(name, {})
+        rows.append({"controller": name, "tracking": c["tracking"], "energy": c["energy"],
+                     "total": c["total"], "paper_tracking": paper.get("tracking", np.nan),
+                     "paper_energy": paper.get("energy", np.nan), "paper_total": paper.get("total", np.nan),
+                     "fallbacks": s["fallbacks"],
+                     "budget_overruns": s["budget_overruns"], "near_budget": s["near_budget"]})
+    return pd.DataFrame(rows)
+
+
+def solver_table(logs: dict[str, pd.DataFrame], budget_s: float = BUDGET_S) -> pd.DataFrame:
+    """Per-controller solver statistics (wall times: these vary from run to run and machine to machine)."""
+    return pd.DataFrame([{"controller": name, **metrics.solver_statistics(log, budget_s=budget_s)}
+                         for name, log in logs.items()])
+
+
+
+def delay_study(nnarx: NNARX, profile: Steps, seed: int, delays=(0, 1, 3), t0_min: float = COST_WINDOW_MIN[0],
+                t_end_min: float = COST_WINDOW_MIN[1], horizon: int = HORIZON, lam: float = LAMBDA,
+                **kwargs) -> pd.DataFrame:
+    """NN-MPC costs for several fixed computation delays [s] (the paper's Section V remark)."""
+    rows = []
+    for d in delays:
+        log = run(MPC(nnarx, horizon=horizon, lam=lam), profile, seed, delay=d, **kwargs)
+        rows.append({"delay_s": d, **metrics.costs(log, lam=lam, t0_min=t0_min, t_end_min=t_end_min)})
+    return pd.DataFrame(rows)
+
+
+def seed_study(linear: LinearModel, nnarx: NNARX, Kp: float, Ki: float, profile: Steps, seeds,
+               t0_min: float = COST_WINDOW_MIN[0], t_end_min: float = COST_WINDOW_MIN[1],
+               horizon: int = HORIZON, lam: float = LAMBDA, **kwargs) -> pd.DataFrame:
+    """Costs of every controller on plants with several seeds (noise, drift, calibration bias).
+
+    Returns one row per (seed, controller); :func:`paired_summary` turns it into means and paired
+    differences.
+    """
+    rows = []
+    for s in seeds:
+        controllers = make_controllers(linear, nnarx, Kp, Ki, horizon=horizon, lam=lam)
+        for name, log in run_all(controllers, profile, int(s), **kwargs).items():
+            rows.append({"seed": int(s), "controller": name,
+                         **metrics.costs(log, lam=lam, t0_min=t0_min, t_end_min=t_end_min)})
+    return pd.DataFrame(rows)
+
+
+def paired_summary(study: pd.DataFrame, baseline: str = "PI") -> pd.DataFrame:
+    """Mean and standard deviation of each cost over seeds, and the mean paired difference to ``baseline``.
+
+    The difference is paired (same seed, same noise), so its spread is much smaller than the spread of the
+    costs themselves; ``wins`` counts the seeds on which the controller beat the baseline.
+    """
+    rows = []
+    base = study[study.controller == baseline].set_index("seed")
+    for name, g in study.groupby("controller", sort=False):
+        g = g.set_index("seed")
+        row = {"controller": name, "seeds": len(g)}
+        for c in ("tracking", "energy", "total"):
+            d = g[c] - base[c]
+            row[f"{c} mean"] = g[c].mean()
+            row[f"{c} sd"] = g[c].std(ddof=1) if len(g) > 1 else np.nan
+            row[f"{c} - {baseline}"] = d.mean()
+            row[f"{c} wins"] = int((d < 0).sum())
+        rows.append(row)
+    return pd.DataFrame(rows)

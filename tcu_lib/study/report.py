@@ -1,0 +1,133 @@
+"""Table 1 and the README's results block as text: Markdown, LaTeX (booktabs) and CSV, written atomically.
+
+Everything here renders numbers computed by :mod:`tcu_lib.study.experiments`; nothing is computed anew.
+Only ``make paper`` writes the README block (notebook 05 with ``update_readme``).
+"""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import pandas as pd
+
+from .. import io
+
+
+def to_markdown(table: pd.DataFrame) -> str:
+    """Table 1 as Markdown (ours and the paper's side by side), two decimals as in the paper."""
+    lines = ["| controller | tracking | energy | total | paper tracking | paper energy | paper total |",
+             "|---|---|---|---|---|---|---|"]
+    for r in table.itertuples():
+        lines.append(f"| {r.controller} | {r.tracking:.2f} | {r.energy:.2f} | {r.total:.2f} | "
+                     f"{r.paper_tracking:.2f} | {r.paper_energy:.2f} | {r.paper_total:.2f} |")
+    return "\n".join(lines) + "\n"
+
+
+def to_latex(table: pd.DataFrame) -> str:
+    """Table 1 as a LaTeX booktabs tabular (lowest cost of each column in bold, as in the paper)."""
+    best = {c: table[c].idxmin() for c in ("tracking", "energy", "total")}
+
+    def cell(i, c):
+        v = f"{table.loc[i, c]:.2f}"
+        return f"$\\mathbf{{{v}}}$" if best[c] == i else f"${v}$"
+
+    lines = [r"\begin{tabular}{lccc ccc}", r"\toprule",
+             r" & \multicolumn{3}{c}{this study (simulated TCU)} & \multicolumn{3}{c}{paper (real TCU)} \\",
+             r"\cmidrule(lr){2-4}\cmidrule(lr){5-7}",
+             r"Controller & Tracking & Energy & Total & Tracking & Energy & Total \\", r"\midrule"]
+    for i in table.index:
+        r = table.loc[i]
+        lines.append(f"{r.controller} & {cell(i, 'tracking')} & {cell(i, 'energy')} & {cell(i, 'total')} & "
+                     f"${r.paper_tracking:.2f}$ & ${r.paper_energy:.2f}$ & ${r.paper_total:.2f}$ \\\\")
+    lines += [r"\bottomrule", r"\end{tabular}"]
+    return "\n".join(lines) + "\n"
+
+
+def write_results(folder: str | Path, table: pd.DataFrame, solver: pd.DataFrame | None = None) -> list[Path]:
+    """Write ``table1.csv``, ``table1.md``, ``table1.tex`` (and ``solver_stats.csv``) atomically.
+
+    ``table1.csv`` holds full precision (``%.10g``) and is byte-reproducible; ``solver_stats.csv`` holds wall
+    times and is not.
+    """
+    folder = Path(folder)
+    out = [io.write_csv(folder / "table1.csv", table),
+           io.write_text(folder / "table1.md", to_markdown(table)),
+           io.write_text(folder / "table1.tex", to_latex(table))]
+    if solver is not None:
+        out.append(io.write_csv(folder / "solver_stats.csv", solver, float_format="%.4g"))
+    return out
+
+
+
+README_BEGIN = "<!-- results:begin (written by notebooks/05_experiments.ipynb; do not edit by hand) -->"
+README_END = "<!-- results:end -->"
+
+
+def update_readme(readme: str | Path, block: str) -> Path:
+    """Replace the text between :data:`README_BEGIN` and :data:`README_END` in ``readme`` with ``block``.
+
+    Raises
+    ------
+    ValueError
+        The markers are missing (the README is not touched).
+    """
+    readme = Path(readme)
+    text = readme.read_text()
+    i, j = text.find(README_BEGIN), text.find(README_END)
+    if i < 0 or j < i:
+        raise ValueError(f"{readme}: results markers not found ({README_BEGIN!r} ... {README_END!r})")
+    new = text[:i + len(README_BEGIN)] + "\n" + block.strip("\n") + "\n" + text[j:]
+    return io.write_text(readme, new)
+
+
+def summary_markdown(summary: pd.DataFrame, baseline: str = "PI") -> str:
+    """:func:`paired_summary` as a Markdown table (mean cost, and mean paired difference with wins)."""
+    lines = [f"| controller | tracking | energy | total | total - {baseline} | total wins |",
+             "|---|---|---|---|---|---|"]
+    for r in summary.to_dict("records"):
+        lines.append(f"| {r['controller']} | {r['tracking mean']:.2f} | {r['energy mean']:.2f} | "
+                     f"{r['total mean']:.2f} | {r[f'total - {baseline}']:+.2f} | "
+                     f"{r['total wins']}/{r['seeds']} |")
+    return "\n".join(lines)
+
+
+def delay_markdown(table: pd.DataFrame) -> str:
+    """:func:`delay_study` as a Markdown table."""
+    lines = ["| delay [s] | tracking | energy | total |", "|---|---|---|---|"]
+    for r in table.itertuples():
+        lines.append(f"| {r.delay_s} | {r.tracking:.2f} | {r.energy:.2f} | {r.total:.2f} |")
+    return "\n".join(lines)
+
+
+#: The paper's ordering (Table 1): which controller has the lowest cost of each kind.
+PAPER_ORDER = {"tracking": "PI", "energy": "NN-MPC", "total": "NN-MPC"}
+
+
+def ordering_verdict(table: pd.DataFrame) -> str:
+    """One sentence per cost: which controller is lowest here, and whether the paper's ordering holds."""
+    low = {c: table.loc[table[c].idxmin(), "controller"] for c in PAPER_ORDER}
+    return " ".join(f"Lowest {c}: {low[c]} (paper: {PAPER_ORDER[c]}; "
+                    f"{'holds' if low[c] == PAPER_ORDER[c] else 'does not hold'})." for c in PAPER_ORDER)
+
+
+def readme_block(table: pd.DataFrame, summary: pd.DataFrame, delay_table: pd.DataFrame, seed: int,
+                 window: tuple[float, float]) -> str:
+    """The README's results section, written by notebook 05 from the run's numbers."""
+    per = lambda col: ", ".join(f"{r.controller} {getattr(r, col)}" for r in table.itertuples())
+    n_seeds = int(summary["seeds"].max())
+    return ("### Table 1 on the simulated TCU\n\n" + to_markdown(table) + "\n" + ordering_verdict(table) +
+            f" Plant seed {seed}; costs averaged over [{window[0]:g}, {window[1]:g}) min; fallbacks: "
+            f"{per('fallbacks')}; budget overruns: {per('budget_overruns')}; any solve near the budget: "
+            f"{'yes' if table.near_budget.any() else 'no'}.\n\n"
+            f"Over {n_seeds} plant seeds (mean cost, and mean paired difference to PI; wins = seeds on which "
+            "the controller beat PI):\n\n" + summary_markdown(summary) + "\n\n"
+            f"NN-MPC with other computation delays (seed {seed}):\n\n" + delay_markdown(delay_table) + "\n\n"
+            + delay_verdict(table, delay_table) + "\n")
+
+
+def delay_verdict(table: pd.DataFrame, delay_table: pd.DataFrame) -> str:
+    """How the NN-MPC's total cost at each delay compares with the PI's (from the run's numbers)."""
+    pi_total = float(table.loc[table.controller == "PI", "total"].iloc[0])
+    parts = [f"{r.delay_s} s: {r.total:.2f} ({'below' if r.total < pi_total else 'above'} PI's "
+             f"{pi_total:.2f})" for r in delay_table.itertuples()]
+    return "NN-MPC total cost by delay: " + "; ".join(parts) + "."
