@@ -16,7 +16,7 @@ export OPENBLAS_NUM_THREADS := 1
 export MKL_NUM_THREADS := 1
 export PYTHONHASHSEED := 0
 
-.PHONY: help env lock paper test refs bench lab clean
+.PHONY: help env lock paper test typecheck mutation refs bench lab clean
 
 help: ## List the targets
 	@echo "TCU study: learning-based MPC of a temperature control unit"
@@ -43,8 +43,19 @@ lock: ## Re-resolve requirements.in into environment.lock (with hashes)
 paper: env ## Run the whole study: notebooks 01.. in order into build/, outputs to data/ models/ figures/ results/
 	$(BIN)/python -m tcu_lib.pipeline
 
-test: env ## Run the tests, including every notebook in quick mode (outputs to a temporary folder)
+test: env typecheck ## Type-check tcu_lib, then run the tests, the doctests and every notebook in quick mode
 	$(BIN)/python -m pytest -n 2 --dist loadfile
+
+typecheck: env ## Check tcu_lib with mypy (settings in pyproject.toml)
+	$(BIN)/mypy
+
+mutation: env ## Mutation run on the modulator, the PI and the metrics (mutmut, ~5 min; see README)
+	rm -rf mutants && mkdir -p build
+	$(BIN)/mutmut run > build/mutmut.log 2>&1 || { tail -20 build/mutmut.log; exit 1; }
+	$(BIN)/mutmut export-cicd-stats > /dev/null
+	@$(BIN)/python -c "import json; s = json.load(open('mutants/mutmut-cicd-stats.json')); k, n = s['killed'], s['total']; \
+	  print(f'mutation score: {k} of {n} mutants killed ({100 * k / n:.1f} %), {n - k} not (listed below: mutmut show NAME)')"
+	@$(BIN)/mutmut results
 
 refs: env ## Regenerate the stored reference trajectories of tests/reference (after an intended change)
 	$(BIN)/python tests/reference/make_reference.py

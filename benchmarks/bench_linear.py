@@ -32,7 +32,9 @@ from filterpy.kalman import KalmanFilter
 from scipy.optimize import minimize
 
 from tcu_lib import paths
-from tcu_lib.models.linear import LinearModel, _initial_guess, _validate, fit_mle
+from tcu_lib.models.linear import LinearModel, fit_mle
+from tcu_lib.models.linear.fit import _initial_guess
+from tcu_lib.models.linear.likelihood import _validate
 
 sys.path.insert(0, str(paths.ROOT / "tests"))  # the synthetic systems the tests check
 from synthetic import linear_closed_loop as closed_loop  # noqa: E402

@@ -1,24 +1,27 @@
-"""Speed of the economic MPC (tcu_lib.mpc, eqs. 14-18) in closed loop on the simulated TCU.
+"""Speed of the economic MPC (tcu_lib.control, eqs. 14-18) in closed loop on the simulated TCU.
 
 Everything is measured in this process, the chosen formulation and the paper-like baseline in the same run:
 
 * plant: :class:`tcu_lib.plant.TCUPlant` (water unit), seed 1, started at rest at 40 degC;
-  :func:`tcu_lib.simulate.run_closed_loop` with the measured solve time as input delay and the paper's 3 s
-  budget (a slower tick is discarded and counted as an overrun);
+  :func:`tcu_lib.loop.simulate.run_closed_loop` with the measured solve time as input delay and the paper's
+  3 s budget (a slower tick is discarded and counted as an overrun);
 * reference: 40 -> 52 -> 45 -> 60 -> 38 -> 50 -> 56 degC over 2400 s = 400 MPC ticks; the steps to 60 and to
   38 degC exceed what the heater and cooler cover in 30 steps, so the soft terminal constraint acts there;
-* NNARX: the paper's architecture trained with :func:`tcu_lib.nnarx.train` (1500 epochs, seed 0) on PI data
-  from the same plant (notebook 01's settings: two 2400 s training runs, one 1800 s validation run, seed 0);
+* NNARX: the paper's architecture trained with :func:`tcu_lib.models.nnarx.train` (1500 epochs, seed 0) on PI
+  data from the same plant (notebook 01's settings: two 2400 s training runs, one 1800 s validation run, seed
+  0);
 * linear model: eq. (4) with typical numbers of this unit, a = 0.4, b_h = 0.7 K, b_c = -2 K,
   Q = diag(1e-3, 1e-3) K^2, R = 0.01 K^2;
-* rows: ``lifted`` (the default: lifted NNARX / condensed linear, dual warm start, second guess after a
-  target change), ``lifted, primal warm start`` (ablation), ``multiple shooting (paper-like)``: every state a
-  variable, CasADi's own SX derivatives, the paper's primal warm start only;
-* columns: per tick, ``info["solve_time"]`` (the whole :meth:`MPC.step`: estimation, equilibrium, solve, which
-  is what the 3 s budget sees), IPOPT iterations, budget overruns, fallbacks, relaxed terminal constraints,
+* rows: ``lifted`` (the default: lifted NNARX / condensed linear, hand-written derivatives, dual warm start,
+  second guess after a target change), ``lifted, CasADi derivatives`` (the same problem with CasADi's own
+  automatic derivatives instead of :mod:`tcu_lib.control.lifted`), ``lifted, primal warm start`` (ablation),
+  ``multiple shooting (paper-like)``: every state a variable, CasADi's own SX derivatives, the paper's primal
+  warm start only;
+* columns: per tick, the logged ``solve_time`` (the whole tick: estimation, equilibrium, solve, which is what
+  the 3 s budget sees), IPOPT iterations, budget overruns, fallbacks, relaxed terminal constraints,
   the largest terminal multiplier of the feasible solves (the exact penalty needs rho = 1e4 above it), and
   the closed-loop cost of the paper's table (mean over t >= 600 s of (y - r)^2 and 50 (u_heat + u_cool));
-* largest feasible steps (:func:`tcu_lib.mpc.largest_feasible_step`) of both models from 40 and 60 degC.
+* largest feasible steps (:func:`tcu_lib.control.largest_feasible_step`) of both models from 40 and 60 degC.
 
 Targets: NN-MPC median <= 10 ms, p90 <= 25 ms, max <= 300 ms, no budget overrun, median at
 least 5x below the paper-like formulation; linear MPC median <= 5 ms. Timings on a shared machine vary by
@@ -40,6 +43,7 @@ import torch
 
 from tcu_lib.control import MPC, RHO, largest_feasible_step
 from tcu_lib.data import dataset, resample
+from tcu_lib.events import Fallback
 from tcu_lib.loop.references import Steps
 from tcu_lib.loop.simulate import run_closed_loop
 from tcu_lib.models.linear import LinearModel
@@ -51,6 +55,7 @@ REFERENCE = Steps((0.0, 300.0, 660.0, 1020.0, 1440.0, 1860.0, 2160.0),
 LINEAR = LinearModel(a=0.4, b_h=0.7, b_c=-2.0, Q=np.diag([1e-3, 1e-3]), R=0.01)
 CONFIGS = {  # row label -> MPC keyword arguments
     "lifted (chosen)": {},
+    "lifted, CasADi derivatives": {"derivatives": "casadi"},
     "lifted, primal warm start": {"dual_warm_start": False},
     "multiple shooting (paper-like)": {"formulation": "multiple_shooting", "dual_warm_start": False,
                                        "second_guess": False},
@@ -82,8 +87,8 @@ def closed_loop(model, kwargs: dict, duration: int) -> dict:
     late = log[log.t >= 600.0]
     return {"ticks": len(ticks), "median": np.median(st), "p90": np.percentile(st, 90), "max": st.max(),
             "it_med": np.median(ticks.iterations), "it_max": ticks.iterations.max(),
-            "overruns": int(ticks.event.str.contains("budget_overrun").sum()),
-            "fallbacks": int(ticks.fallback.sum()), "relaxed": int(ticks.terminal_relaxed.sum()),
+            "overruns": int((ticks.fallback.to_numpy() & Fallback.BUDGET_OVERRUN != 0).sum()),
+            "fallbacks": int((ticks.fallback != 0).sum()), "relaxed": int(ticks.terminal_relaxed.sum()),
             "lam_max": float(feasible.lam_terminal.max()),
             "tracking": float(((late.T_feed - late.r) ** 2).mean()),
             "energy": float((50.0 * (late.u_heat + late.u_cool)).mean()), "build_s": t_build}
@@ -104,15 +109,15 @@ def main() -> None:
     rows = []
     for mname, model in (("NN-MPC", nn), ("linear MPC", LINEAR)):
         for label, kwargs in CONFIGS.items():
-            if mname == "linear MPC" and label.startswith("lifted, primal"):
-                continue
+            if mname == "linear MPC" and label.startswith(("lifted, primal", "lifted, CasADi")):
+                continue  # the linear MPC's lifted problem is a QP with constant derivatives
             rows.append({"controller": mname, "formulation": label, **closed_loop(model, kwargs, duration)})
             r = rows[-1]
             print(f"  {mname:10s} {label:32s} median {r['median']:6.1f} ms  max {r['max']:6.1f} ms",
                   flush=True)
     df = pd.DataFrame(rows)
 
-    print("\n### Closed-loop MPC timing (per 6 s tick, whole `MPC.step`)\n")
+    print("\n### Closed-loop MPC timing (per 6 s tick: estimation and `MPC.step`)\n")
     print("| controller | formulation | ticks | median [ms] | p90 [ms] | max [ms] | IPOPT it. median / max | "
           "overruns | fallbacks | relaxed | max abs lambda_term (feasible) | tracking [K^2] | energy | "
           "build [s] |")
@@ -129,8 +134,12 @@ def main() -> None:
 
     nn_c, nn_b = pick("NN-MPC", "lifted (chosen)"), pick("NN-MPC", "multiple shooting (paper-like)")
     li_c, li_b = pick("linear MPC", "lifted (chosen)"), pick("linear MPC", "multiple shooting (paper-like)")
+    nn_ad = pick("NN-MPC", "lifted, CasADi derivatives")
     ratio_nn, ratio_lin = nn_b["median"] / nn_c["median"], li_b["median"] / li_c["median"]
+    ratio_ad = nn_ad["median"] / nn_c["median"]
     print(f"\nmedian ratio paper-like / chosen: NN-MPC {ratio_nn:.1f}x, linear MPC {ratio_lin:.1f}x")
+    print(f"median ratio CasADi derivatives / hand-written (lifted NN-MPC): {ratio_ad:.2f}x "
+          f"(p90 {nn_ad['p90'] / nn_c['p90']:.2f}x, max {nn_ad['max'] / nn_c['max']:.2f}x)")
 
     print("\n### Largest step the hard terminal equality allows (horizon 30 x 6 s)\n")
     print("| model | from [degC] | up [K] | down [K] |")

@@ -27,6 +27,7 @@ import torch
 
 from tcu_lib import paths
 from tcu_lib.models import nnarx
+from tcu_lib.models.nnarx import losses
 
 sys.path.insert(0, str(paths.ROOT / "tests"))  # the synthetic systems the tests check
 from synthetic import nnarx_test_system as simulate_test_system  # noqa: E402
@@ -36,7 +37,7 @@ DT = 6.0
 
 def epoch_time(fn, model: nnarx.NNARX, sub: nnarx.Subsequences, epochs: int) -> float:
     """Median wall time [ms] of one full-batch epoch (loss, backward, Adam step) with loss function ``fn``."""
-    ys, us = nnarx._scaled(model, sub)
+    ys, us = losses._scaled(model, sub)
     opt = torch.optim.Adam(model.parameters(), lr=3e-3)
     times = []
     for _ in range(epochs + 3):  # 3 warm-up epochs
@@ -65,10 +66,10 @@ def main() -> None:
     print("Table 1: one training epoch (training set only)")
     print(f"{'variant':58s} {'ms/epoch':>9s} {'vs baseline':>12s}")
     rows = [
-        ("free run, autograd step by step, float64 (BASELINE)", nnarx._free_run_reference, torch.float64),
-        ("free run, hand-written BPTT, float64 (used by train)", nnarx._free_run_scaled, torch.float64),
-        ("free run, hand-written BPTT, float32", nnarx._free_run_scaled, torch.float32),
-        ("one-step (teacher forced), float64", nnarx._one_step_scaled, torch.float64),
+        ("free run, autograd step by step, float64 (BASELINE)", losses._free_run_reference, torch.float64),
+        ("free run, hand-written BPTT, float64 (used by train)", losses._free_run_scaled, torch.float64),
+        ("free run, hand-written BPTT, float32", losses._free_run_scaled, torch.float32),
+        ("one-step (teacher forced), float64", losses._one_step_scaled, torch.float64),
     ]
     base = None
     for label, fn, dtype in rows:
@@ -78,7 +79,7 @@ def main() -> None:
         print(f"{label:58s} {ms:9.2f} {base / ms:11.2f}x")
     torch.set_num_threads(2)
     m = nnarx.NNARX(seed=0).fit_scaling(train)
-    ms = epoch_time(nnarx._free_run_scaled, m, sub, 40)
+    ms = epoch_time(losses._free_run_scaled, m, sub, 40)
     print(f"{'free run, hand-written BPTT, float64, 2 threads':58s} {ms:9.2f} {base / ms:11.2f}x")
     torch.set_num_threads(1)
 

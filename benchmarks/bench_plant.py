@@ -17,8 +17,7 @@ import time
 
 import numpy as np
 
-from tcu_lib import plant as plant_mod
-from tcu_lib.plant import LONG_CIRCUIT, OIL, WATER, TCUParams, TCUPlant
+from tcu_lib.plant import LONG_CIRCUIT, OIL, WATER, TCUParams, TCUPlant, balances, integrators
 
 
 def wall_time(params: TCUParams, method: str, inputs: np.ndarray, repeats: int) -> float:
@@ -58,8 +57,8 @@ def main() -> None:
     print(f"{'variant':13s} {'method':6s} {'states':>6s} {'wall [s]':>9s} {'us/step':>8s} "
           f"{'x realtime':>11s} {'vs RK4':>7s} {'max|dT| [K]':>12s} {'cold [ms]':>10s}")
     for name, p, method in cases:
-        plant_mod._exact_disc.cache_clear()
-        plant_mod._layout.cache_clear()
+        integrators._exact_disc.cache_clear()
+        balances._layout.cache_clear()
         t0 = time.perf_counter()
         TCUPlant(p, method=method)
         cold = time.perf_counter() - t0

@@ -19,6 +19,11 @@ import numpy as np
 STEP_RTOL = 1e-6
 
 
+def is_real(v: Any) -> bool:
+    """True for a real number: Python or numpy int or float, not a bool."""
+    return isinstance(v, int | float | np.integer | np.floating) and not isinstance(v, bool | np.bool_)
+
+
 def finite(v: Any, name: str) -> float:
     """``v`` as a float; ``ValueError`` naming ``name`` unless it is a finite real number (not a bool)."""
     if isinstance(v, bool | np.bool_):
@@ -86,6 +91,7 @@ expected uniform steps of 6 s
     i = int(bad[0]) + 1  # the row whose step from the previous one is wrong
     if d[i - 1] <= 0:
         raise ValueError(f"{where}: column 't', {row(i)}: time stamp {t[i]:g} s is not after the previous "
-                         f"one ({t[i - 1]:g} s at {row(i - 1)}); expected strictly increasing time stamps{hint}")
+                         f"one ({t[i - 1]:g} s at {row(i - 1)}); expected strictly increasing time "
+                         f"stamps{hint}")
     raise ValueError(f"{where}: column 't', {row(i)}: step of {d[i - 1]:g} s from the previous time stamp "
                      f"({t[i - 1]:g} s -> {t[i]:g} s); expected uniform steps of {period_s:g} s{hint}")

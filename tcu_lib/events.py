@@ -54,7 +54,7 @@ def is_programming_error(exc: BaseException) -> bool:
 
 
 def strict_default() -> bool:
-    """Default of every ``strict`` argument: ``TCU_STRICT`` in the environment is ``1``, ``true`` or ``yes``."""
+    """Default of every ``strict`` argument: is ``TCU_STRICT`` in the environment ``1``, ``true``, ``yes``?"""
     return os.environ.get("TCU_STRICT", "").strip().lower() in ("1", "true", "yes")
 
 

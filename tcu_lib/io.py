@@ -43,8 +43,8 @@ def atomic_write(path: str | Path, mode: str = "w") -> Iterator[Any]:
     path.parent.mkdir(parents=True, exist_ok=True)
     fd, tmp = tempfile.mkstemp(prefix=f".{path.name}.", suffix=".tmp", dir=path.parent)
     try:
-        kwargs = {"encoding": "utf-8", "newline": ""} if mode == "w" else {}
-        with os.fdopen(fd, mode, **kwargs) as f:
+        text = mode == "w"
+        with os.fdopen(fd, mode, encoding="utf-8" if text else None, newline="" if text else None) as f:
             yield f
             f.flush()
             os.fsync(f.fileno())
@@ -71,8 +71,11 @@ def write_json(path: str | Path, obj: Any) -> Path:
     return write_text(path, json.dumps(obj, indent=2, sort_keys=True, allow_nan=False) + "\n")
 
 
-def write_csv(path: str | Path, df: pd.DataFrame, float_format: str = "%.10g") -> Path:
-    """Write a DataFrame as CSV (no index, fixed float format, ``\\n`` line ends), atomically."""
+def write_csv(path: str | Path, df: pd.DataFrame, float_format: str | None = "%.10g") -> Path:
+    """Write a DataFrame as CSV (no index, fixed float format, ``\\n`` line ends), atomically.
+
+    ``float_format=None`` writes numpy's shortest repr that reads back to the same float64.
+    """
     with atomic_write(path) as f:
         df.to_csv(f, index=False, float_format=float_format, lineterminator="\n")
     return Path(path)

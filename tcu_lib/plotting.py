@@ -35,7 +35,7 @@ STYLE = {
 
 def use_style() -> None:
     """Apply the study's matplotlib style."""
-    plt.rcParams.update(STYLE)
+    plt.rcParams.update(STYLE)  # type: ignore[arg-type]  # matplotlib types the keys as literals
 
 
 def has_tex() -> bool:
@@ -61,7 +61,7 @@ def savefig(fig: plt.Figure, folder: str | Path, name: str) -> list[Path]:
     """
     folder = Path(folder)
     written = []
-    formats = {
+    formats: dict[str, dict[str, None] | None] = {
         "png": {"Software": None},
         "pdf": {"CreationDate": None, "ModDate": None, "Producer": None, "Creator": None},
     }
@@ -69,8 +69,10 @@ def savefig(fig: plt.Figure, folder: str | Path, name: str) -> list[Path]:
         formats["pgf"] = None
     for ext, metadata in formats.items():
         buf = _io.BytesIO()
-        kwargs = {"metadata": metadata} if metadata is not None else {}
-        fig.savefig(buf, format=ext, bbox_inches="tight", **kwargs)
+        if metadata is None:
+            fig.savefig(buf, format=ext, bbox_inches="tight")
+        else:
+            fig.savefig(buf, format=ext, bbox_inches="tight", metadata=metadata)
         path = folder / f"{name}.{ext}"
         with io.atomic_write(path, "wb") as f:
             f.write(buf.getvalue())

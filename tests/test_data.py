@@ -8,7 +8,6 @@ import numpy as np
 import pandas as pd
 import pytest
 
-import tcu_lib.data as data
 import tcu_lib.data.schema as schema_module
 from tcu_lib.data import REQUIRED, SCHEMA, load_log, resample, save_log, schema_table, validate_log
 from tcu_lib.io import sha256_file
@@ -177,7 +176,8 @@ def test_duplicate_column(tmp_path):
 def test_non_uniform_time(tmp_path):
     p = write(tmp_path, with_cell(4, "t", "4"))  # 0, 1, 2, 4, 4, 5: a missing sample before row 4
     with pytest.raises(ValueError, match=expect(p, "column 't', data row 4", "step of 2 s", "(2 s -> 4 s)",
-                                                "expected uniform steps of 1 s", "a missing or repeated sample")):
+                                                "expected uniform steps of 1 s",
+                                                "a missing or repeated sample")):
         load_log(p)
 
 

@@ -1,4 +1,4 @@
-"""State estimators of the MPC (tcu_lib.control.estimators): the Kalman filter of eq. (4) and the NNARX window.
+"""State estimators of the MPC (tcu_lib.control.estimators): the Kalman filter of eq. (4), the NNARX window.
 
 Independent routes: filterpy run by hand in the same order, the NNARX's own state builder and its torch
 one-step prediction.
@@ -72,7 +72,9 @@ def test_kalman_without_a_finite_measurement_has_no_state_yet(lin):
     np.testing.assert_array_equal(est.step(41.0, np.zeros(2)), [41.0, 41.0])  # x_{0|-1} = [y0, y0], updated
 
 
-def test_kalman_state_reset_when_the_estimate_is_not_finite(lin, monkeypatch):
+# filterpy warns while it computes with the inf input: the point of the test
+@pytest.mark.filterwarnings("ignore:invalid value encountered:RuntimeWarning")
+def test_kalman_state_reset_when_the_estimate_is_not_finite(lin):
     """A non-finite estimate (here forced: an input of inf) restarts the filter from the measurement."""
     est = KalmanEstimator(lin)
     est.step(40.0, np.zeros(2))
@@ -98,7 +100,8 @@ def test_history_is_the_record_of_outputs_and_kept_inputs(nn):
             np.testing.assert_array_equal(x, state_from_history([y] * nn.N, np.tile(u_prev, (nn.N, 1))))
             assert est.event.startswith("history_initialised") and est.fallback == Fallback.NONE
         elif k >= nn.N:
-            np.testing.assert_array_equal(x, state_from_history(ys[k - nn.N + 1:k + 1], us[k - nn.N + 1:k + 1]))
+            window = slice(k - nn.N + 1, k + 1)
+            np.testing.assert_array_equal(x, state_from_history(ys[window], us[window]))
             assert est.event == ""
 
 

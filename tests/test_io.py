@@ -44,3 +44,26 @@ def test_bad_mode():
     with pytest.raises(ValueError, match="mode must be 'w' or 'wb'"):
         with io.atomic_write("/tmp/x", mode="a"):
             pass
+
+
+def test_file_records_are_the_provenance_of_a_model(tmp_path):
+    """file_records: SHA-256 of each file; check_file_records verifies them and names the changed file."""
+    a = io.write_text(tmp_path / "a.csv", "t,T_feed\n0,40\n")
+    records = io.file_records([a], "test")
+    assert records == [{"path": a.resolve().as_posix(), "sha256": io.sha256_file(a)}]
+    assert io.check_file_records(records, "model.json: ", verify=True) == records
+    io.write_text(a, "t,T_feed\n0,41\n")
+    with pytest.raises(ValueError, match=r"model\.json: field 'data_files': .*a\.csv changed since the model "
+                                         r"was made \(SHA-256 mismatch\)"):
+        io.check_file_records(records, "model.json: ", verify=True)
+    with pytest.raises(ValueError, match=r"test: data file '.*missing\.csv' does not exist"):
+        io.file_records([tmp_path / "missing.csv"], "test")
+    with pytest.raises(ValueError, match=r"field 'data_files': expected a list of \{'path', 'sha256'\}"):
+        io.check_file_records([{"path": "x"}], "model.json: ")
+
+
+def test_file_records_of_repository_files_are_relative_to_the_root():
+    from tcu_lib import paths
+
+    rec = io.file_records([paths.ROOT / "README.md"], "test")[0]
+    assert rec["path"] == "README.md"

@@ -104,8 +104,12 @@ def test_tiny_tolerance_around_bounds_is_clipped():
 @pytest.mark.parametrize(
     ("u", "match"),
     [
-        ([[0.2, 0.1], [np.nan, 0.1]], r"channel 'heat' at step 1: input is nan"),
-        ([[0.2, 0.1], [0.2, np.inf]], r"channel 'cool' at step 1: input is inf"),
+        ([[0.2, 0.1], [np.nan, 0.1]], r"channel 'heat' at step 1: input is nan, expected a finite value in "
+                                       r"\[0, 1\]$"),
+        ([[0.2, 0.1], [0.2, np.inf]], r"channel 'cool' at step 1: input is inf, expected a finite value in "
+                                       r"\[0, 1\]$"),
+        # the step counter counts every row, not only the first: a bad input in row 3 is reported at step 3
+        ([[0.2, 0.1]] * 3 + [[np.nan, 0.1]], r"channel 'heat' at step 3: input is nan"),
         ([[0.2, 1.5]], r"channel 'cool' at step 0: input 1.5 is outside \[0, 1\]"),
         ([[-0.01, 0.0]], r"channel 'heat' at step 0: input -0.01 is outside"),
         ([[1.0 + 10 * BOUND_TOL, 0.0]], r"channel 'heat' at step 0"),
@@ -135,3 +139,48 @@ def test_failed_step_leaves_state_unchanged():
         dm.step([0.4, np.nan])
     np.testing.assert_array_equal(dm.error, before[0])
     assert dm.k == before[1]
+
+
+def test_tolerance_band_is_closed():
+    """Inputs exactly BOUND_TOL outside [0, 1] are solver round-off, clipped to the bound; the next double
+    beyond is an error (the band is closed: |v - bound| <= BOUND_TOL is accepted). One column without names
+    is channel 'ch0'."""
+    assert delta_modulate([1.0 + BOUND_TOL, -BOUND_TOL]).tolist() == [1, 0]  # clipped to 1 and 0
+    with pytest.raises(ValueError, match=r"'ch0' at step 0: input 1\.0000000010000003 is outside"):
+        delta_modulate([np.nextafter(1.0 + BOUND_TOL, 2.0)])
+    with pytest.raises(ValueError, match=r"'ch0' at step 0: input -1\.0000000000000003e-09 is outside"):
+        delta_modulate([np.nextafter(-BOUND_TOL, -1.0)])
+
+
+def test_channels_given_as_a_count():
+    """``channels=n`` makes n channels named ch0, ch1, ... (a numpy integer works too); one channel takes a
+    scalar input, and the generated names are the ones the error messages use."""
+    one = DeltaModulator(1)
+    assert one.channels == ("ch0",)
+    assert [int(one.step(0.5)[0]) for _ in range(4)] == [1, 0, 1, 0]  # as delta_modulate([0.5] * 4)
+    three = DeltaModulator(np.int64(3))
+    assert three.channels == ("ch0", "ch1", "ch2")
+    assert three.step([1.0, 0.0, 0.3]).tolist() == [1, 0, 1]
+    with pytest.raises(ValueError, match=r"channel 'ch2' at step 1: input 2.0 is outside"):
+        three.step([0.0, 0.0, 2.0])
+
+
+@pytest.mark.parametrize("channels", [(), []])
+def test_no_channel_names_raise(channels):
+    with pytest.raises(ValueError, match=r"^DeltaModulator: at least one channel is needed$"):
+        DeltaModulator(channels)
+
+
+def test_step_counter_and_output_type():
+    """``k`` counts the steps taken (it names the step in error messages); the commands are int8, in the
+    streaming and in the batch form, for one or several channels (the docstrings promise int8)."""
+    dm = DeltaModulator(channels=("heat",))
+    for k in range(5):
+        assert dm.k == k
+        out = dm.step(0.3)
+        assert out.dtype == np.int8 and out.shape == (1,)
+    assert dm.k == 5
+    with pytest.raises(ValueError, match="channel 'heat' at step 5"):
+        dm.step(-1.0)
+    assert delta_modulate([0.3, 0.7]).dtype == np.int8
+    assert delta_modulate(np.full((3, 2), 0.5)).dtype == np.int8

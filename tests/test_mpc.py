@@ -8,8 +8,6 @@ filterpy run by hand, the models' own numpy/torch simulators) and the documented
 
 from __future__ import annotations
 
-import math
-
 import casadi as ca
 import numpy as np
 import pytest
@@ -30,12 +28,12 @@ from tcu_lib.control import (
 )
 from tcu_lib.control.estimators import HistoryEstimator, KalmanEstimator
 from tcu_lib.control.ocp import OCP
-from tcu_lib.events import Fallback
 from tcu_lib.data import dataset, resample
+from tcu_lib.events import Fallback
 from tcu_lib.loop.references import Steps
 from tcu_lib.loop.simulate import run_closed_loop
 from tcu_lib.models.linear import LinearModel
-from tcu_lib.models.nnarx import NNARX, state_from_history, train
+from tcu_lib.models.nnarx import NNARX, train
 from tcu_lib.plant import TCUPlant
 
 # all tests of this module on one xdist worker: the trained model and the built MPCs are shared fixtures
@@ -281,7 +279,7 @@ def test_linear_mpc_matches_an_independent_qp(lin):
         for form in ("lifted", "multiple_shooting"):
             sol = MPC(lin, formulation=form, terminal="hard", tol=1e-10).solve(x0, r)
             assert sol.success
-            # 1e-6 (the required agreement); measured 1e-12 in u, 1e-13 relative in J (active set vs IPOPT 1e-10)
+            # 1e-6 (the required agreement); measured 1e-12 in u, 1e-13 relative in J (active set vs IPOPT)
             assert sol.objective == pytest.approx(J_ref, rel=1e-6, abs=1e-6)
             np.testing.assert_allclose(sol.u_plan.ravel(), u_ref, atol=1e-6)
 

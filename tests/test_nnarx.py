@@ -19,8 +19,8 @@ from synthetic import nnarx_test_system as simulate_test_system
 
 from tcu_lib import io
 from tcu_lib.models import nnarx
-from tcu_lib.models.nnarx import losses as nnarx_losses
 from tcu_lib.models.nnarx import NNARX, state_from_history, state_space_matrices
+from tcu_lib.models.nnarx import losses as nnarx_losses
 
 DT = 6.0
 
@@ -528,3 +528,21 @@ def test_model_argument_errors():
         model.fit_scaling(df, input_bounds=(1.0, 0.0))
     with pytest.raises(ValueError, match=r"input_bounds must be \(lo, hi\)"):
         model.fit_scaling(df, input_bounds=(0.0, [1.0, 1.0, 1.0]))
+
+
+def test_training_leaves_torch_s_global_random_state_alone(data):
+    """train() draws from its own generators only: the global torch RNG is the same before and after."""
+    train, val = data
+    torch.manual_seed(123)
+    before = torch.random.get_rng_state().clone()
+    nnarx.train(None, train, val, **SMALL)
+    assert torch.equal(torch.random.get_rng_state(), before)
+
+
+def test_both_model_loaders_say_the_same_for_a_missing_file(tmp_path):
+    """NNARX.load and LinearModel.load raise the same ValueError for a missing file."""
+    from tcu_lib.models.linear import LinearModel
+
+    for load in (NNARX.load, LinearModel.load):
+        with pytest.raises(ValueError, match=r"missing\.json: no such model file"):
+            load(tmp_path / "missing.json")

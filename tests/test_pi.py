@@ -9,7 +9,8 @@ import pytest
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
-from tcu_lib.loop.pi import PIController
+from tcu_lib.events import Fallback
+from tcu_lib.loop.pi import MeasuredOutput, PIController
 
 # Floating-point tolerance for values computed by a handful of additions and products of O(1) numbers:
 # a few ulps of 1.0 (2.2e-16 each), so 1e-12 is generous yet fails on any real arithmetic mistake.
@@ -102,6 +103,19 @@ def test_split_range_bounds():
     assert pi.step(20.25, 20.0) == (0.0, 0.25)
 
 
+@pytest.mark.parametrize(("y", "u", "S", "u_pi"),
+                         [(49.0, (1.0, 0.0), 1.0, 1.0), (51.0, (0.0, 1.0), -1.0, -1.0)])
+def test_output_exactly_at_the_bound_is_not_saturated(y, u, S, u_pi):
+    """Kp = Ki = 0.5, e = +-1 K: the candidate 0.5*e + 0.5*(0 + e) = +-1 exactly (binary fractions, no
+    rounding). |u| <= 1 is inside the actuator range: the error is integrated, the output is full heat (full
+    cool) and the event is not "pi:saturated" (saturation means strictly outside [-1, 1])."""
+    pi = PIController(Kp=0.5, Ki=0.5)
+    assert pi.step(y, 50.0) == u
+    assert pi.integral == S
+    assert pi.info == {"pi_integral": S, "u_pi": u_pi}
+    assert pi.event == ""
+
+
 # ------------------------------------------------------------------------------------------ anti-windup
 
 
@@ -130,6 +144,18 @@ def test_unwinds_when_error_reverses_under_saturation():
     out = pi.step(51.0, 50.0)  # e = -1: candidate -0.1 + 0.01*199 = 1.89, still saturated, e drives back
     assert out == (1.0, 0.0)
     assert pi.integral == pytest.approx(199.0, abs=TOL)
+    assert pi.event == "pi:saturated"
+
+
+def test_small_error_in_the_direction_of_saturation_is_not_integrated():
+    """Clamping rule, first case, with a small error: saturated by the integral (Ki*S = 2), e = +0.1 K still
+    pushes further out, so the sum stays frozen however small e is (the large-error tests above cannot tell a
+    rule on the sign of e*u from one on its size); the output is Kp e + Ki S_{k-1} = 0.01 + 2 = 2.01."""
+    pi = PIController(Kp=0.1, Ki=0.01)
+    pi.integral = 200.0
+    assert pi.step(49.9, 50.0) == (1.0, 0.0)
+    assert pi.integral == 200.0  # exact: nothing was added
+    assert pi.info["u_pi"] == pytest.approx(2.01, abs=TOL)
     assert pi.event == "pi:saturated"
 
 
@@ -184,8 +210,35 @@ def test_nonfinite_measurement_holds_previous_output():
 
 
 def test_nonfinite_before_first_step_gives_actuators_off():
+    """Nothing to hold yet: both actuators off, and the logged scalars are those of a fresh controller."""
     pi = PIController(Kp=0.1, Ki=0.01)
     assert pi.step(math.nan, 50.0) == (0.0, 0.0)
+    assert pi.info == {"pi_integral": 0.0, "u_pi": 0.0}
+    assert pi.fallback == Fallback.LOST_MEASUREMENT
+
+
+@pytest.mark.parametrize(
+    ("y", "r", "flags"),
+    [
+        (math.nan, 50.0, Fallback.LOST_MEASUREMENT),
+        (math.inf, 50.0, Fallback.LOST_MEASUREMENT),
+        (45.0, math.nan, Fallback.BAD_REFERENCE),
+        (45.0, -math.inf, Fallback.BAD_REFERENCE),
+        (math.nan, math.inf, Fallback.LOST_MEASUREMENT | Fallback.BAD_REFERENCE),
+    ],
+)
+def test_nonfinite_step_flags_what_was_lost_and_logs_the_held_values(y, r, flags):
+    """The fallback code says which input was bad (the measurement, the reference or both: the metrics count
+    these codes); ``info`` keeps its two keys and logs the held sum and output (S = 5, u_pi = 0.55 from the
+    step before). The next finite step clears the code."""
+    pi = PIController(Kp=0.1, Ki=0.01)
+    pi.step(45.0, 50.0)
+    assert pi.fallback == Fallback.NONE
+    pi.step(y, r)
+    assert pi.fallback == flags
+    assert pi.info == pytest.approx({"pi_integral": 5.0, "u_pi": 0.55}, abs=TOL)
+    pi.step(45.0, 50.0)
+    assert pi.fallback == Fallback.NONE and pi.event == ""
 
 
 def test_reset():
@@ -193,8 +246,10 @@ def test_reset():
     for _ in range(10):
         pi.step(20.0, 100.0)
     pi.step(45.0, 50.0)
+    pi.step(math.nan, 50.0)  # leaves a fallback code and an event behind
     pi.reset()
     assert pi.integral == 0.0 and pi.event == "" and pi.info == {"pi_integral": 0.0, "u_pi": 0.0}
+    assert pi.fallback == Fallback.NONE
     assert pi.step(45.0, 50.0) == pytest.approx((0.55, 0.0), abs=TOL)  # as a fresh controller
 
 
@@ -209,6 +264,18 @@ def test_a_discarded_output_is_taken_out_of_the_sum():
     pi.applied((0.55, 0.0))  # discarded: the loop kept the previous input
     assert pi.integral == 5.0
     assert pi.step(45.0, 50.0) == pytest.approx((0.6, 0.0), abs=TOL)  # continues from S = 5
+
+
+def test_discarding_a_held_output_leaves_the_sum_alone():
+    """A non-finite step adds no error, so when the loop discards the held output there is nothing to take
+    out: the sum stays at S = 5 (not the sum before the last finite step, 0); the loop continues from it."""
+    pi = PIController(Kp=0.1, Ki=0.01)
+    u = pi.step(45.0, 50.0)  # S = 5
+    pi.applied(u)
+    assert pi.step(math.nan, 50.0) == u  # held
+    pi.applied((0.0, 0.0))  # the loop applied something else (e.g. a safe input)
+    assert pi.integral == 5.0
+    assert pi.step(45.0, 50.0) == pytest.approx((0.6, 0.0), abs=TOL)  # S = 10: u = 0.5 + 0.1
 
 
 def test_reset_forgets_the_sum_before_the_last_step():
@@ -230,10 +297,41 @@ def test_step_takes_the_measured_output_or_the_state_of_its_estimator():
         a.step(np.array([45.0, 46.0]), 50.0)
 
 
+@pytest.mark.parametrize("x", [45.0, 45, np.float64(45.0), np.array(45.0), [45.0], np.array([45.0]),
+                               np.array([[45.0]])])
+def test_step_accepts_any_single_number(x):
+    """A float, an int, a 0-d or a one-element array (of any shape) are the same measurement y = 45 degC."""
+    assert PIController(Kp=0.1, Ki=0.01).step(x, 50.0) == pytest.approx((0.55, 0.0), abs=TOL)
+
+
+@pytest.mark.parametrize(("x", "shape"), [(np.array([45.0, 46.0]), r"\(2,\)"), ([], r"\(0,\)"),
+                                          (np.zeros((1, 2)), r"\(1, 2\)")])
+def test_step_refuses_several_numbers_naming_the_shape(x, shape):
+    """The message gives the shape that was passed (e.g. a whole state vector of an MPC estimator)."""
+    pi = PIController(Kp=0.1, Ki=0.01)
+    with pytest.raises(ValueError, match=rf"x must be the measured y \(one number\), got shape {shape}$"):
+        pi.step(x, 50.0)
+    assert pi.integral == 0.0 and pi.info == {"pi_integral": 0.0, "u_pi": 0.0}  # nothing happened
+
+
+def test_measured_output_passes_the_measurement_through():
+    """MeasuredOutput follows the Estimator protocol: no event ("", not None), no fallback, nothing to log,
+    and a lost measurement (NaN) passes through for the PI to handle."""
+    est = MeasuredOutput()
+    assert est.event == "" and est.fallback == Fallback.NONE and est.info == {}
+    np.testing.assert_array_equal(est.step(45.0, np.zeros(2)), [45.0])
+    assert np.isnan(est.step(math.nan)).tolist() == [True]
+    est.reset()
+    assert est.event == "" and est.fallback == Fallback.NONE and est.info == {}
+
+
 def test_attributes():
     pi = PIController(Kp=0.2, Ki=0.003, dt=1.0)
     assert (pi.Kp, pi.Ki, pi.period_s) == (0.2, 0.003, 1.0)
     assert "Kp=0.2" in repr(pi)
+    # the default call period is the paper's Delta t = 1 s (Ki is per step, so the default fixes its meaning)
+    assert PIController(Kp=0.2, Ki=0.003).period_s == 1.0
+    assert repr(PIController(Kp=0.2, Ki=0.003, dt=0.5)) == "PIController(Kp=0.2, Ki=0.003, dt=0.5)"
 
 
 @pytest.mark.parametrize(

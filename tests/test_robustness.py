@@ -432,6 +432,43 @@ def test_load_dataset_refuses_changed_files_and_a_missing_manifest(tmp_path, pi_
         dataset.load_dataset(folder)
 
 
+def test_a_manifest_role_typo_is_an_error_not_a_validation_log(tmp_path, pi_logs):
+    """A role other than 'train' or 'validation' (here the typo 'trian') must not move a log silently."""
+    folder = tmp_path / "data"
+    dataset.save_dataset(folder, [pi_logs[0]], pi_logs[1], {"Kp": GAINS["Kp"], "Ki": GAINS["Ki"]})
+    manifest = json.loads((folder / "manifest.json").read_text())
+    manifest["experiments"][0]["role"] = "trian"
+    io.write_json(folder / "manifest.json", manifest)
+    with pytest.raises(ValueError, match=r"experiment entry 0 \('train_01\.csv'\) has role 'trian'; expected "
+                                         r"one of \('train', 'validation'\)"):
+        dataset.load_dataset(folder)
+
+
+def test_identification_logs_carry_no_fallback_column(pi_logs):
+    """collect() checks that the PI never fell back and stores the data without the all-zero code column."""
+    assert all("fallback" not in log.columns for log in pi_logs)
+    assert all("event" in log.columns for log in pi_logs)
+
+
+def test_the_fault_study_builds_only_the_controllers_it_runs(models):
+    """fault_study takes one factory per controller and calls it once per run it makes (baseline and fault
+    run): no controller is built for nothing."""
+    from tcu_lib.study import robustness
+
+    built: dict[str, int] = {}
+    factories = experiments.controller_factories(*models, **GAINS)
+
+    def counted(name):
+        def make():
+            built[name] = built.get(name, 0) + 1
+            return factories[name]()
+        return make
+
+    table = robustness.fault_study({"PI": counted("PI")}, kinds=("sensor_spike",), seed=SEED,
+                                   fault_start_s=60, fault_end_s=120)
+    assert built == {"PI": 2} and table.completed.all() and table.controller.tolist() == ["PI"]
+
+
 def test_pi_does_not_wind_up_while_its_output_is_discarded():
     """Under a solver_timeout fault the loop discards the PI's output every second; applied() takes each
     error out of the sum again. A small step (0.5 K) keeps the PI unsaturated, so the anti-windup rule never
@@ -445,4 +482,4 @@ def test_pi_does_not_wind_up_while_its_output_is_discarded():
     before = log.pi_integral.iloc[59]
     e = (log.r - log.T_feed).to_numpy()
     np.testing.assert_array_equal(log.pi_integral.iloc[60:301], before + e[60:301])
-    assert (log.fallback.iloc[60:300] == Fallback.BUDGET_OVERRUN).all() and log.fallback.iloc[300] == 0
+    assert (log.fallback.iloc[60:300] == int(Fallback.BUDGET_OVERRUN)).all() and log.fallback.iloc[300] == 0

@@ -4,8 +4,8 @@ import numpy as np
 import pandas as pd
 import pytest
 
-from tcu_lib.loop.modulation import delta_modulate
 from tcu_lib.events import Fallback
+from tcu_lib.loop.modulation import delta_modulate
 from tcu_lib.loop.pi import MeasuredOutput, PIController
 from tcu_lib.loop.references import Steps
 from tcu_lib.loop.simulate import run_closed_loop

@@ -21,6 +21,6 @@ from .ocp import DERIVATIVES, FORMULATIONS
 from .solution import TERMINAL_TOL, MPCSolution
 
 __all__ = ["DERIVATIVES", "FORMULATIONS", "INPUT_SNAP", "MPC", "REACH_TOL", "RHO", "SAFE_INPUT",
-           "STATUS_CODES", "TERMINAL_TOL", "Equilibrium", "EquilibriumSolver", "FeasibleStep", "HistoryEstimator",
-           "KalmanEstimator", "MPCSolution", "Unreachable", "equilibrium", "largest_feasible_step",
-           "snap_inputs", "stage_cost", "step_feasibility"]
+           "STATUS_CODES", "TERMINAL_TOL", "Equilibrium", "EquilibriumSolver", "FeasibleStep",
+           "HistoryEstimator", "KalmanEstimator", "MPCSolution", "Unreachable", "equilibrium",
+           "largest_feasible_step", "snap_inputs", "stage_cost", "step_feasibility"]

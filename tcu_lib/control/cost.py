@@ -26,6 +26,7 @@ def stage_cost(y: Any, u: Any, r: Any, lam: float = LAMBDA) -> Any:
     6.0
     """
     if isinstance(u, ca.SX | ca.MX | ca.DM):
-        return (y - r) ** 2 + lam * (u[0] + u[1])
+        sym: Any = u  # one CasADi type; the stubs cannot express the mix of SX, MX and DM operands
+        return (y - r) ** 2 + lam * (sym[0] + sym[1])
     u = np.asarray(u, dtype=float)
     return (np.asarray(y, dtype=float) - r) ** 2 + lam * (u[..., 0] + u[..., 1])

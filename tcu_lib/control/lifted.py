@@ -89,10 +89,14 @@ def lifted_jacobian(m: PredictionModel, ocp: OCP) -> ca.Function:
     rows, cols, src = [], [], []  # src >= 0: entry of vec(-dz); -1: constant +1; -2: constant -1
     Yi = V.slices["Y"].start
     for i, idx in enumerate(ocp.z_index):
-        rows.append(i), cols.append(Yi + i), src.append(-1)
+        rows.append(i)
+        cols.append(Yi + i)
+        src.append(-1)
         for q, k in enumerate(idx):
             if k < n:
-                rows.append(i), cols.append(k), src.append(i * A.shape[1] + q)
+                rows.append(i)
+                cols.append(k)
+                src.append(i * A.shape[1] + q)
     x_N_index = lifted_x_index(m.N, Np, V, n)
     for j, e in enumerate(ocp.soft):
         row = G.slices["term"].start + j

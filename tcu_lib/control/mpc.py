@@ -382,12 +382,17 @@ class MPC:
         ocp = self.ocp
         p = ocp.param(x, r, eq.x, rho, cost_weight)
         lbx, ubx = ocp.bounds(hard, eq)
-        cold = lambda: ("cold", self._solver_cold, ocp.guess(x, np.tile(eq.u, (Np, 1)), eq, hard), None, None)
+        # an attempt: (label, solver, primal guess, multipliers of the bounds and of the constraints or None)
+        Attempt = tuple[str, Any, np.ndarray, np.ndarray | None, np.ndarray | None]
+
+        def cold() -> Attempt:
+            return "cold", self._solver_cold, ocp.guess(x, np.tile(eq.u, (Np, 1)), eq, hard), None, None
+
         prev = self._warm
-        usable = (initial is None and prev is not None and prev.terminal == terminal
-                  and prev.cost_weight == cost_weight)
-        same_target = usable and np.array_equal(prev.equilibrium.x, eq.x) and prev.r == r
-        if usable:
+        attempts: list[Attempt]
+        if (initial is None and prev is not None and prev.terminal == terminal
+                and prev.cost_weight == cost_weight and prev.equilibrium is not None):
+            same_target = np.array_equal(prev.equilibrium.x, eq.x) and prev.r == r
             w_s, lx_s, lg_s = ocp.shift(prev, x, eq)
             if same_target and self._solver_warm is not None:
                 attempts = [("shifted+dual", self._solver_warm, w_s, lx_s, lg_s)]
@@ -400,12 +405,13 @@ class MPC:
         else:
             attempts = [cold()]
 
-        best, total_iter, n_solves = None, 0, 0
+        best: MPCSolution | None = None
+        total_iter, n_solves = 0, 0
         while attempts:
             if n_solves and time.perf_counter() - t0 > 0.5 * self.max_wall_time:
                 break  # no time left for a second guess
             label, solver, w0, lx0, lg0 = attempts.pop(0)
-            args = {"x0": w0, "p": p, "lbx": lbx, "ubx": ubx, "lbg": 0.0, "ubg": 0.0}
+            args: dict[str, Any] = {"x0": w0, "p": p, "lbx": lbx, "ubx": ubx, "lbg": 0.0, "ubg": 0.0}
             if lx0 is not None:
                 args.update(lam_x0=lx0, lam_g0=lg0)
             try:
@@ -422,6 +428,7 @@ class MPC:
                 best = cand
             if label == "shifted+dual" and not cand.success and self.second_guess:
                 attempts.append(cold())  # the dual warm start failed: try once more from the cold guess
+        assert best is not None  # the first attempt always runs
         best.iterations, best.n_solves = total_iter, n_solves
         best.solve_time = time.perf_counter() - t0
         self._warm = best if best.success else None  # a failure leaves no stale warm start behind

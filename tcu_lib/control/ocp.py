@@ -184,6 +184,8 @@ class OCP:
     def shift(self, prev: MPCSolution, x0: np.ndarray, eq: Equilibrium) -> tuple[np.ndarray, ...]:
         """The previous solution shifted by one step with the equilibrium appended (primal, multipliers)."""
         V, G = self.V, self.G
+        if prev.w is None or prev.lam_x is None or prev.lam_g is None:
+            raise ValueError("OCP.shift: the previous solution holds no primal-dual point")
         w, lam_x, lam_g = prev.w.copy(), prev.lam_x.copy(), prev.lam_g.copy()
 
         def shift_cols(vec, blocks, name, last=None):

@@ -51,8 +51,8 @@ class PredictionModel:
         :math:`y_{k+1} = \\eta(x_k, u_k)`.
     nx, nu : int
         State and input sizes.
-    N : int or None
-        The NNARX's window length (None for the linear model).
+    N : int
+        The NNARX's window length (0 for the linear model, which has no window).
     soft_entries : list of int
         Entries of the terminal state the soft terminal constraint may relax: the whole state of eq. (4);
         the outputs :math:`y_{k-N+1..k}` of eq. (7) (its input entries can always be met).
@@ -79,7 +79,7 @@ class PredictionModel:
         fns = model.to_casadi()
         self.f, self.g, self.eta = fns["f"], fns["g"], fns.get("eta")
         self.nx, self.nu = int(model.nx), 2
-        self.N: int | None = model.N if isinstance(model, NNARX) else None
+        self.N: int = model.N if isinstance(model, NNARX) else 0
         self.soft_entries = list(range(self.nx)) if self.kind == "linear" else list(range(0, self.nx, 3))
         self.default_r_range = (-math.inf, math.inf)
         if self.kind == "nnarx" and model.scaling_fitted:
@@ -99,7 +99,7 @@ class PredictionModel:
 
     def x_of(self, y: float, u: Any) -> np.ndarray:
         """State of the steady state with output y and input u (eq. 4: [y, y]; eq. 7: [y; u] N times)."""
-        if self.N is None:
+        if self.kind == "linear":
             return np.array([y, y], dtype=float)
         return np.tile(np.concatenate([[y], np.asarray(u, dtype=float)]), self.N)
 

@@ -3,8 +3,8 @@
 Notebook 01 collects the data (paper Section III-A): several training experiments (11760 s at 1 s in all, as
 in the paper) and one separate validation experiment with its own reference. Each experiment is one CSV in
 the data folder (schema: :mod:`tcu_lib.data.schema`); ``manifest.json`` lists the files with their role,
-SHA-256, seeds, plant variant and PI gains. Later notebooks load the data through :func:`load_dataset`, which checks
-the manifest and the hashes and says which notebook to run when something is missing or stale.
+SHA-256, seeds, plant variant and PI gains. Later notebooks load the data through :func:`load_dataset`,
+which checks the manifest and the hashes and says which notebook to run when something is missing or stale.
 """
 
 from __future__ import annotations
@@ -130,14 +130,15 @@ def load_dataset(folder: str | Path) -> Dataset:
         entries = manifest["experiments"]
     except (json.JSONDecodeError, KeyError, TypeError) as exc:
         raise ValueError(f"{mpath}: corrupt manifest ({exc}); re-run notebook {PRODUCER}") from None
-    train, val = {}, {}
+    train: dict[str, pd.DataFrame] = {}
+    val: dict[str, pd.DataFrame] = {}
     for i, e in enumerate(entries):
         if not (isinstance(e, dict) and {"file", "sha256", "role"} <= e.keys()):
             raise ValueError(f"{mpath}: experiment entry {i} lacks 'file', 'sha256' or 'role'; re-run "
                              f"notebook {PRODUCER}")
         if e["role"] not in ROLES:
-            raise ValueError(f"{mpath}: experiment entry {i} ({e['file']!r}) has role {e['role']!r}; expected "
-                             f"one of {ROLES}")
+            raise ValueError(f"{mpath}: experiment entry {i} ({e['file']!r}) has role {e['role']!r}; "
+                             f"expected one of {ROLES}")
         path = folder / e["file"]
         if not path.exists():
             raise FileNotFoundError(f"{path} listed in {mpath} is missing: re-run notebook {PRODUCER}")

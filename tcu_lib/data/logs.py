@@ -16,12 +16,12 @@ known) of the first problem, and what was expected. It checks:
 * ``t`` is strictly increasing in uniform steps of ``period_s`` (tolerance ``1e-6 * period_s``, far
   below any missing or duplicated sample and above the decimal rounding of a time stamp in a CSV);
 * units, by plausible ranges: temperature columns (``T_feed``, ``T_return``, ``r``) within
-  ``temperature_range`` = (-30, 200) degC by default. The upper bound 200 degC covers water units
-  (pressurised up to about 180 degC, ``docs/plant.md`` section 4); it is chosen so that **every** Kelvin
-  log of a liquid (>= 243 K) is caught. With a wider range (pass ``temperature_range=(-30, 400)`` for a hot-oil
-  unit) a Kelvin log of water at 20-100 degC (293-373 K) would pass unnoticed. A Fahrenheit log is caught
-  only if some value exceeds the upper bound (above 200 degF = 93 degC with the default): a range check
-  cannot tell 50-180 degF from 50-180 degC, so check the unit yourself;
+  ``temperature_range`` = (-30, 200) degC by default. The upper bound 200 degC covers water units (pressurised
+  up to about 180 degC, ``docs/plant.md`` section 4); it is chosen so that **every** Kelvin log of a liquid
+  (>= 243 K) is caught. With a wider range (pass ``temperature_range=(-30, 400)`` for a hot-oil unit) a Kelvin
+  log of water at 20-100 degC (293-373 K) would pass unnoticed. A Fahrenheit log is caught only if some value
+  exceeds the upper bound (above 200 degF = 93 degC with the default): a range check cannot tell 50-180 degF
+  from 50-180 degC, so check the unit yourself;
 * analog inputs ``u_heat``, ``u_cool`` within [0, 1] (so percent logs are caught), digital inputs
   ``ud_heat``, ``ud_cool`` exactly 0 or 1.
 

@@ -1,8 +1,8 @@
 """Fault injection for the closed-loop simulator: sensor, actuator, disturbance, solver and reference faults.
 
 A :class:`Fault` is active over ``[start_s, end_s)``. :func:`tcu_lib.loop.simulate.run_closed_loop` applies
-the active faults every second and logs ``fault:<kind> begins`` / ``fault:<kind> ends`` in the ``event`` column,
-so every fault and every fallback it causes is visible in the log.
+the active faults every second and logs ``fault:<kind> begins`` / ``fault:<kind> ends`` in the ``event``
+column, so every fault and every fallback it causes is visible in the log.
 
 Kinds (``value`` is the magnitude where one applies; the default in brackets):
 
@@ -77,8 +77,15 @@ class Fault:
             raise ValueError(f"Fault {self.kind}: this kind takes no value, got {self.value!r}")
         elif not math.isfinite(self.value):
             raise ValueError(f"Fault {self.kind}: value must be finite, got {self.value!r}")
-        if self.kind == "heater_degraded" and not 0.0 <= self.value <= 1.0:
+        if self.kind == "heater_degraded" and not 0.0 <= self.magnitude <= 1.0:
             raise ValueError(f"Fault heater_degraded: value is a power fraction in [0, 1], got {self.value}")
+
+    @property
+    def magnitude(self) -> float:
+        """The fault's ``value`` as a float (for the kinds that take one)."""
+        if self.value is None:
+            raise ValueError(f"Fault {self.kind}: this kind has no magnitude")
+        return float(self.value)
 
     def active(self, t: float) -> bool:
         return self.start_s <= t < self.end_s
@@ -111,8 +118,8 @@ class FaultInjector:
                 raise ValueError(f"faults: {type(plant).__name__} has no fault hooks (T_cw_offset, "
                                  "heater_factor, valve_stuck_closed) for the plant faults requested")
             return
-        plant.T_cw_offset = sum(f.value for f in self._active(t, "cooling_water_step"))
-        plant.heater_factor = min([f.value for f in self._active(t, "heater_degraded")] + [1.0])
+        plant.T_cw_offset = sum(f.magnitude for f in self._active(t, "cooling_water_step"))
+        plant.heater_factor = min([f.magnitude for f in self._active(t, "heater_degraded")] + [1.0])
         plant.valve_stuck_closed = bool(self._active(t, "valve_stuck_closed"))
 
     def measurement(self, t: float, y: tuple[float, float]) -> tuple[float, float]:
@@ -125,14 +132,15 @@ class FaultInjector:
                 else:
                     self._stuck.pop(i, None)
         for f in self._active(t, "sensor_spike"):
-            y_feed += f.value
+            y_feed += f.magnitude
         if self._active(t, "sensor_dropout"):
             y_feed, y_ret = math.nan, math.nan
         return y_feed, y_ret
 
     def reference(self, t: float, r: float) -> float:
+        """The reference the controller sees at ``t`` (an unreachable one during that fault)."""
         faults = self._active(t, "reference_unreachable")
-        return faults[-1].value if faults else r
+        return faults[-1].magnitude if faults else r
 
     def solver_outcome(self, t: float) -> str | None:
         """``"failure"``, ``"timeout"`` or None for a controller call at ``t``."""

@@ -69,7 +69,8 @@ def _validate_input(u: Any) -> tuple[float, float]:
 
 
 def run_closed_loop(plant: Plant, controller: Controller,
-                    reference: Callable[[float], float] | Sequence[float], duration_s: int, *, estimator: Estimator | None = None, delay: str | int = "none",
+                    reference: Callable[[float], float] | Sequence[float], duration_s: int, *,
+                    estimator: Estimator | None = None, delay: str | int = "none",
                     budget_s: float | None = 3.0, u_init: tuple[float, float] = (0.0, 0.0),
                     modulator: DeltaModulator | None = None, progress: bool = False,
                     faults: Sequence[Fault] = (), strict: bool | None = None) -> pd.DataFrame:
@@ -171,8 +172,8 @@ def run_closed_loop(plant: Plant, controller: Controller,
                     u_new, failed = keep, True
                     bug = is_programming_error(exc)
                     flags |= Fallback.PROGRAMMING_ERROR if bug else Fallback.CONTROLLER_ERROR
-                    error = (f"{'programming_error' if bug else 'controller_error'}: {type(exc).__name__}: {exc}"
-                             f"{'' if estimated else ' (in the estimator)'}; previous input kept")
+                    error = (f"{'programming_error' if bug else 'controller_error'}: {type(exc).__name__}: "
+                             f"{exc}{'' if estimated else ' (in the estimator)'}; previous input kept")
                 t2 = time.perf_counter()
                 # the tick's time: the estimator's, plus the controller's as it reports it (a solver's own
                 # clock) or as measured here
@@ -212,8 +213,8 @@ def run_closed_loop(plant: Plant, controller: Controller,
             u = pending.pop(0)[1]
         # ---- modulator and plant: ud = modulator.step(u); y = plant.step(ud) ---------------------------
         ud = modulator.step(u)
-        row = {"t": float(t), "r": r, "T_feed": y_feed, "T_return": y_ret, "u_heat": u[0], "u_cool": u[1],
-               "ud_heat": int(ud[0]), "ud_cool": int(ud[1])}
+        row: dict[str, Any] = {"t": float(t), "r": r, "T_feed": y_feed, "T_return": y_ret, "u_heat": u[0],
+                               "u_cool": u[1], "ud_heat": int(ud[0]), "ud_cool": int(ud[1])}
         row.update(plant.truth)
         row.update(info)
         row["fallback"] = int(flags)

@@ -8,13 +8,13 @@ compare these closed-form routes with simulations of :class:`tcu_lib.plant.TCUPl
 from __future__ import annotations
 
 import math
-import numbers
 from dataclasses import dataclass
 from functools import lru_cache
 
 import numpy as np
 import scipy.optimize
 
+from ..checks import is_real
 from .params import LITRE, LPM, TCUParams, _c, _h, _rho
 
 
@@ -182,7 +182,7 @@ def steady_state_temperature(params: TCUParams, heater_on: float, cooler_on: flo
         gives a temperature far above ``T_max`` that the plant never reaches (its interlock cycles).
     """
     for nm, v in (("heater_on", heater_on), ("cooler_on", cooler_on)):
-        if not isinstance(v, numbers.Real) or not 0.0 <= float(v) <= 1.0:
+        if not (is_real(v) or isinstance(v, bool)) or not 0.0 <= float(v) <= 1.0:
             raise ValueError(f"steady_state_temperature: {nm} must be in [0, 1], got {v!r}")
     p = params
     lay = _layout(p)

@@ -8,9 +8,10 @@ from __future__ import annotations
 
 import dataclasses
 import math
-import numbers
 from dataclasses import dataclass, field
 from typing import Any
+
+from ..checks import is_real
 
 #: Litres per minute to cubic metres per second.
 LPM = 1e-3 / 60.0
@@ -128,7 +129,7 @@ class TCUParams:
             v = getattr(self, f.name)
             if f.name in ("name", "hose_cells"):
                 continue
-            if not isinstance(v, numbers.Real) or isinstance(v, bool) or not math.isfinite(v):
+            if not is_real(v) or not math.isfinite(v):
                 raise ValueError(f"TCUParams.{f.name}: expected a finite number, got {v!r}")
         positive = ("dt", "h", "rho_f", "c_f0", "q", "P_h", "C_w", "hA_w", "V_heater", "V_cooler", "UA_hx",
                     "q_cw", "rho_cw", "c_cw", "hose_d", "L_feed", "L_return", "tau_s", "T_cw_tau", "q_cw_tau",

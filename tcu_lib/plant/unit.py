@@ -3,11 +3,11 @@
 from __future__ import annotations
 
 import math
-import numbers
 from typing import Any
 
 import numpy as np
 
+from ..checks import is_real
 from .balances import _layout
 from .integrators import _ExactStepper, _RK4Stepper
 from .params import WATER, TCUParams
@@ -18,7 +18,7 @@ def _check_binary(name: str, v: Any) -> int:
     """Return v as 0/1; raise ValueError for anything that is not 0, 1, True or False."""
     if isinstance(v, (bool, np.bool_)):
         return int(v)
-    if isinstance(v, numbers.Real) and (v == 0 or v == 1):
+    if is_real(v) and (v == 0 or v == 1):
         return int(v)
     raise ValueError(f"TCUPlant.step: {name} must be 0 or 1 (or True/False), got {v!r}")
 
@@ -84,7 +84,7 @@ class TCUPlant:
         if not isinstance(seed, (int, np.integer)) or isinstance(seed, bool) or seed < 0:
             raise ValueError(f"TCUPlant: seed must be a non-negative integer, got {seed!r}")
         T0 = p.T0 if T0 is None else T0
-        if not isinstance(T0, numbers.Real) or not math.isfinite(T0):
+        if not is_real(T0) or not math.isfinite(T0):
             raise ValueError(f"TCUPlant: T0 must be a finite temperature in degC, got {T0!r}")
         constant_props = p.beta_f == 0.0 and p.c_f1 == 0.0
         if method == "auto":

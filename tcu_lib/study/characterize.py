@@ -63,12 +63,11 @@ def loop_delay(params: TCUParams, T: float = 50.0, pulse_s: int = 10, seconds: i
     """
     plant = _hold_at(params, T)
     base_f, base_r = plant.truth["T_feed_true"], plant.truth["T_return_true"]
-    f, r = [], []
+    f, r = np.empty(seconds), np.empty(seconds)
     for k in range(seconds):
         plant.step(1 if k < pulse_s else 0, 0)
-        f.append(plant.truth["T_feed_true"] - base_f)
-        r.append(plant.truth["T_return_true"] - base_r)
-    f, r = np.asarray(f), np.asarray(r)
+        f[k] = plant.truth["T_feed_true"] - base_f
+        r[k] = plant.truth["T_return_true"] - base_r
     first = int(np.argmax(r > 0.1 * r.max()))
     return {"feed_to_return_peak_s": float(np.argmax(r) - np.argmax(f)), "return_10pct_s": float(first + 1)}
 
@@ -76,11 +75,10 @@ def loop_delay(params: TCUParams, T: float = 50.0, pulse_s: int = 10, seconds: i
 def noise_level(params: TCUParams, seed: int = 0, seconds: int = 1200, T: float = 50.0) -> dict:
     """Measurement minus truth of T_feed over a steady run of the noisy plant: mean (bias) and std [K]."""
     plant = TCUPlant(params, seed=seed, T0=T)
-    err = []
-    for _ in range(seconds):
+    err = np.empty(seconds)
+    for k in range(seconds):
         y, _ = plant.step(0, 0)
-        err.append(y - plant.truth["T_feed_true"])
-    err = np.asarray(err)
+        err[k] = y - plant.truth["T_feed_true"]
     return {"bias_K": float(err.mean()), "std_K": float(err.std(ddof=1))}
 
 

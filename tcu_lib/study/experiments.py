@@ -7,8 +7,8 @@ modulated plant with the 3 s real-time budget; the PI runs every second, as in d
 
 Computation delay (a fixed setting, so that the results table reproduces byte for byte and never depends on
 measured wall times): an MPC input computed from the measurement at :math:`t_k` acts from the next modulator
-tick, :math:`t_k + 1` s (:data:`~tcu_lib.settings.MPC_DELAY_S`); the PI's input acts at once (its computation takes
-microseconds). :func:`delay_study` reruns the NN-MPC with other delays to test the paper's remark that
+tick, :math:`t_k + 1` s (:data:`~tcu_lib.settings.MPC_DELAY_S`); the PI's input acts at once (its computation
+takes microseconds). :func:`delay_study` reruns the NN-MPC with other delays to test the paper's remark that
 computation delay hurt NN-MPC tracking.
 """
 

@@ -67,8 +67,9 @@ def fault_study(factories: dict[str, Callable[[], Controller]], kinds=tuple(KIND
     -------
     DataFrame
         One row per (fault, controller): ``completed`` (False, with ``error``, if the run raised: the study
-        carries on, and the caller must show the failures; notebook 06 stops on any), ``max_T_true`` [degC] against ``T_max`` (the interlock limit; the tank may overshoot it
-        by a fraction of a kelvin in the second the interlock trips), ``fallbacks`` (rows with a nonzero
+        carries on, and the caller must show the failures; notebook 06 stops on any), ``max_T_true`` [degC]
+        against ``T_max`` (the interlock limit; the tank may overshoot it by a fraction of a kelvin in the
+        second the interlock trips), ``fallbacks`` (rows with a nonzero
         ``fallback`` code, :class:`tcu_lib.events.Fallback`), and the tracking cost [K^2] of the true feed
         temperature against the *nominal* reference, ``during`` the fault window and ``after`` (from the
         step back on), each beside the same controller's run without the fault (``*_nofault``). The

@@ -137,13 +137,13 @@ def fit_mle(experiments: Any, *, burn_in: int = BURN_IN, P0: Any = None, dt: flo
     # inverse of _natural
     theta0 = np.array([math.log(p0[0] / (1 - p0[0])), math.log(p0[1]), math.log(-p0[2]), *np.log(p0[3:])])
     theta = ca.MX.sym("theta", 6)
-    nlp = {"x": theta, "f": _nll_expr(recs, _natural(theta), P0)}
+    nlp: dict[str, Any] = {"x": theta, "f": _nll_expr(recs, _natural(theta), P0)}
     # bounds on theta keep the filter away from round-off trouble: a in [6e-6, 1 - 6e-6], |b| in [1e-6, 1e3]
     # K per step, variances in [1e-14, 1e4] K^2; an optimum on a bound is reported as a warning below.
     lbx = [-12.0, math.log(1e-6), math.log(1e-6)] + [math.log(1e-14)] * 3
     ubx = [12.0, math.log(1e3), math.log(1e3)] + [math.log(1e4)] * 3
-    opts = {"ipopt.print_level": 0, "ipopt.sb": "yes", "print_time": False, "ipopt.max_iter": 200,
-            "ipopt.tol": 1e-9}
+    opts: dict[str, Any] = {"ipopt.print_level": 0, "ipopt.sb": "yes", "print_time": False,
+                            "ipopt.max_iter": 200, "ipopt.tol": 1e-9}
     opts.update({f"ipopt.{k}": v for k, v in (ipopt_options or {}).items()})
     solver = ca.nlpsol("mle_eq4", "ipopt", nlp, opts)
     sol = solver(x0=theta0, lbx=lbx, ubx=ubx)

@@ -1,4 +1,4 @@
-r"""The time-varying Kalman filter of the likelihood of eq. (4): one recursion for fit, likelihood, innovations.
+r"""The time-varying Kalman filter of the likelihood of eq. (4): one recursion for the fit and the checks.
 
 Model (paper eq. 4), one step per resampled row, :math:`\tau_t = 6` s:
 
@@ -174,9 +174,10 @@ def _s0(x0: np.ndarray, P0: np.ndarray) -> np.ndarray:
     return np.concatenate([x0, P0.ravel(order="F"), [0.0]])
 
 
-def _nll_expr(records: list[_Record], p: ca.MX, P0: np.ndarray) -> ca.MX:
-    """Sum over experiments of 1/2 sum_k w_k (e_k^2/S_k + log S_k), as a CasADi expression of p."""
-    total = 0
+def _nll_expr(records: list[_Record], p: Any, P0: np.ndarray) -> Any:
+    """Sum over experiments of 1/2 sum_k w_k (e_k^2/S_k + log S_k): a CasADi expression of ``p`` (MX), or its
+    value for numbers (DM)."""
+    total: Any = 0
     for rec in records:
         s_all, _ = _kf_roll(rec.n)(_s0(rec.x0, P0), rec.D, ca.repmat(p, 1, rec.n))
         total = total + s_all[6, -1]

@@ -140,7 +140,7 @@ class LinearModel:
     Q: np.ndarray
     R: float
     dt: float = MODEL_PERIOD_S
-    P0: np.ndarray | None = None
+    P0: Any = None  # (2, 2) array after validation; None selects the default P0_SCALE * I
     burn_in: int = BURN_IN
     fit_info: dict | None = field(default=None, compare=False)
     #: data files of the fit as saved/loaded: [{"path": ..., "sha256": ...}] (set by :meth:`load`)
@@ -205,7 +205,7 @@ class LinearModel:
 
     def to_control(self):
         """The model as a discrete python-control ``StateSpace`` with sampling time ``dt``."""
-        import control
+        import control  # type: ignore[import-untyped]  # python-control ships no type information
 
         return control.ss(self.A, self.B, self.C, np.zeros((1, 2)), self.dt, inputs=["u_heat", "u_cool"],
                           outputs=["T_feed"], states=["x1", "x2"], name="linear_eq4")

@@ -24,9 +24,9 @@ Conventions
   see ``docs/nnarx.md``). Because the scaling is the same for every lag, the state map (8) is the same in
   either set of units; the model unscales :math:`\eta` before it enters (8).
 * Time. One step is :data:`~tcu_lib.settings.MODEL_PERIOD_S` = 6 s. Row :math:`k` of a resampled experiment
-  (columns ``t``, ``T_feed``, ``u_heat``, ``u_cool``) holds :math:`y_k` and the input :math:`u_k` applied after it, so
-  :meth:`NNARX.initial_state` builds :math:`x_k` from rows :math:`k-N..k` and the first input to apply is
-  row :math:`k`'s.
+  (columns ``t``, ``T_feed``, ``u_heat``, ``u_cool``) holds :math:`y_k` and the input :math:`u_k` applied
+  after it, so :meth:`NNARX.initial_state` builds :math:`x_k` from rows :math:`k-N..k` and the first input to
+  apply is row :math:`k`'s.
 * Precision. Float64 throughout (weights, scaling, CasADi export).
 
 Training is in :mod:`~tcu_lib.models.nnarx.training` (losses in :mod:`~tcu_lib.models.nnarx.losses`), the
@@ -88,6 +88,16 @@ class NNARX(nn.Module):
     Initialisation as ``torch.nn.Linear``: every weight and bias uniform in
     :math:`\pm 1/\sqrt{\text{fan-in}}` (fan-in :math:`n_x + n_u` for layer 1, ``hidden`` for the output).
     """
+
+    # buffers (register_buffer): declared for the type checker
+    y_bias: torch.Tensor
+    y_scale: torch.Tensor
+    u_bias: torch.Tensor
+    u_scale: torch.Tensor
+    A: torch.Tensor
+    B_u: torch.Tensor
+    B_x: torch.Tensor
+    C: torch.Tensor
 
     def __init__(self, N: int = 8, hidden: int = 10, n_y: int = 1, n_u: int = 2, *,
                  output_names: Sequence[str] | None = None, input_names: Sequence[str] | None = None,

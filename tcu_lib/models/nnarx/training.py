@@ -171,9 +171,9 @@ def train(model_or_config: NNARX | dict | None, train_experiments, val_experimen
                         ("threads", threads, 1), ("seed", seed, 0)):
         if not isinstance(v, int | np.integer) or isinstance(v, bool) or v < lo:
             raise ValueError(f"train: {name} must be an integer >= {lo}, got {v!r}")
-    for name, v in (("lr", lr), ("tol", tol)):
-        if not (isinstance(v, int | float) and math.isfinite(v) and v > 0):
-            raise ValueError(f"train: {name} must be a finite number > 0, got {v!r}")
+    for name, x in (("lr", lr), ("tol", tol)):
+        if not (isinstance(x, int | float) and math.isfinite(x) and x > 0):
+            raise ValueError(f"train: {name} must be a finite number > 0, got {x!r}")
     if grad_clip is not None and not (isinstance(grad_clip, int | float) and grad_clip > 0):
         raise ValueError(f"train: grad_clip must be None or > 0, got {grad_clip!r}")
     reg_kwargs = None
@@ -216,8 +216,8 @@ def train(model_or_config: NNARX | dict | None, train_experiments, val_experimen
     prev_threads, prev_det = torch.get_num_threads(), torch.are_deterministic_algorithms_enabled()
     torch.set_num_threads(int(threads))
     torch.use_deterministic_algorithms(True)
-    history = {k: [] for k in ("epoch", "train_loss", "objective", "val_loss", "val_one_step", "val_free_run",
-                               "stability_residual")}
+    history: dict[str, list[float]] = {k: [] for k in ("epoch", "train_loss", "objective", "val_loss",
+                                                        "val_one_step", "val_free_run", "stability_residual")}
     best_val, best_epoch, best_state = math.inf, 0, None
     stopped = "max_epochs"
     train_fn = _free_run_scaled if loss_mode == "free_run" else _one_step_scaled
@@ -227,6 +227,7 @@ def train(model_or_config: NNARX | dict | None, train_experiments, val_experimen
             ys_t, us_t = _scaled(model, sub_t)
             ys_v, us_v = _scaled(model, sub_v)
         params = list(model.parameters())
+        opt: torch.optim.Optimizer
         if optimizer == "adam":
             opt = torch.optim.Adam(params, lr=lr)
         else:
@@ -247,10 +248,10 @@ def train(model_or_config: NNARX | dict | None, train_experiments, val_experimen
                 vf = float(_free_run_scaled(model, ys_v, us_v, washout))
                 nu = float(model._stability_residual_tensor())
             val = vf if loss_mode == "free_run" else v1
-            for k, v in (("epoch", epoch), ("train_loss", mse.item()), ("objective", objective.item()),
-                         ("val_loss", val), ("val_one_step", v1), ("val_free_run", vf),
-                         ("stability_residual", nu)):
-                history[k].append(v)
+            for k, value in (("epoch", epoch), ("train_loss", mse.item()), ("objective", objective.item()),
+                             ("val_loss", val), ("val_one_step", v1), ("val_free_run", vf),
+                             ("stability_residual", nu)):
+                history[k].append(value)
             if not math.isfinite(val):
                 raise FloatingPointError(f"train: validation loss is {val} at epoch {epoch}; lower lr")
             eligible = reg_kwargs is None or nu < 0
@@ -270,7 +271,7 @@ def train(model_or_config: NNARX | dict | None, train_experiments, val_experimen
     if best_state is None:
         warnings.warn("train: no epoch had a negative stability residual; keeping the last weights",
                       stacklevel=2)
-        best_epoch = history["epoch"][-1]
+        best_epoch = int(history["epoch"][-1])
     else:
         model.load_state_dict(best_state)
     i = best_epoch - 1
