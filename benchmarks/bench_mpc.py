@@ -13,10 +13,11 @@ Everything is measured in this process, the chosen formulation and the paper-lik
 * linear model: eq. (4) with typical numbers of this unit, a = 0.4, b_h = 0.7 K, b_c = -2 K,
   Q = diag(1e-3, 1e-3) K^2, R = 0.01 K^2;
 * rows: ``lifted`` (the default: lifted NNARX / condensed linear, hand-written derivatives, dual warm start,
-  second guess after a target change), ``lifted, CasADi derivatives`` (the same problem with CasADi's own
-  automatic derivatives instead of :mod:`tcu_lib.control.lifted`), ``lifted, primal warm start`` (ablation),
-  ``multiple shooting (paper-like)``: every state a variable, CasADi's own SX derivatives, the paper's primal
-  warm start only;
+  second guess after a target change, and for the NNARX the start heading for the target), ``lifted, single
+  start`` (without that start: the price of the multi-start), ``lifted, CasADi derivatives`` (the same problem
+  with CasADi's own automatic derivatives instead of :mod:`tcu_lib.control.lifted`), ``lifted, primal warm
+  start`` (ablation), ``multiple shooting (paper-like)``: every state a variable, CasADi's own SX derivatives,
+  the paper's primal warm start only;
 * columns: per tick, the logged ``solve_time`` (the whole tick: estimation, equilibrium, solve, which is what
   the 3 s budget sees), IPOPT iterations, budget overruns, fallbacks, relaxed terminal constraints,
   the largest terminal multiplier of the feasible solves (the exact penalty needs rho = 1e4 above it), and
@@ -55,11 +56,14 @@ REFERENCE = Steps((0.0, 300.0, 660.0, 1020.0, 1440.0, 1860.0, 2160.0),
 LINEAR = LinearModel(a=0.4, b_h=0.7, b_c=-2.0, Q=np.diag([1e-3, 1e-3]), R=0.01)
 CONFIGS = {  # row label -> MPC keyword arguments
     "lifted (chosen)": {},
+    "lifted, single start": {"multi_start": False},
     "lifted, CasADi derivatives": {"derivatives": "casadi"},
     "lifted, primal warm start": {"dual_warm_start": False},
     "multiple shooting (paper-like)": {"formulation": "multiple_shooting", "dual_warm_start": False,
                                        "second_guess": False},
 }
+#: Rows timed for the NN-MPC only (the linear MPC's problem is a convex QP with constant derivatives).
+NN_ONLY = ("lifted, single start", "lifted, CasADi derivatives", "lifted, primal warm start")
 
 
 def nnarx_model(epochs: int):
@@ -109,8 +113,8 @@ def main() -> None:
     rows = []
     for mname, model in (("NN-MPC", nn), ("linear MPC", LINEAR)):
         for label, kwargs in CONFIGS.items():
-            if mname == "linear MPC" and label.startswith(("lifted, primal", "lifted, CasADi")):
-                continue  # the linear MPC's lifted problem is a QP with constant derivatives
+            if mname == "linear MPC" and label in NN_ONLY:
+                continue  # the linear MPC's lifted problem is a convex QP with constant derivatives
             rows.append({"controller": mname, "formulation": label, **closed_loop(model, kwargs, duration)})
             r = rows[-1]
             print(f"  {mname:10s} {label:32s} median {r['median']:6.1f} ms  max {r['max']:6.1f} ms",
@@ -135,6 +139,10 @@ def main() -> None:
     nn_c, nn_b = pick("NN-MPC", "lifted (chosen)"), pick("NN-MPC", "multiple shooting (paper-like)")
     li_c, li_b = pick("linear MPC", "lifted (chosen)"), pick("linear MPC", "multiple shooting (paper-like)")
     nn_ad = pick("NN-MPC", "lifted, CasADi derivatives")
+    nn_1 = pick("NN-MPC", "lifted, single start")
+    print(f"price of the start heading for the target (NN-MPC): median "
+          f"{nn_c['median'] / nn_1['median']:.2f}x, p90 {nn_c['p90'] / nn_1['p90']:.2f}x, "
+          f"max {nn_c['max'] / nn_1['max']:.2f}x of the single start")
     ratio_nn, ratio_lin = nn_b["median"] / nn_c["median"], li_b["median"] / li_c["median"]
     ratio_ad = nn_ad["median"] / nn_c["median"]
     print(f"\nmedian ratio paper-like / chosen: NN-MPC {ratio_nn:.1f}x, linear MPC {ratio_lin:.1f}x")

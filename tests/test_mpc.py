@@ -8,12 +8,15 @@ filterpy run by hand, the models' own numpy/torch simulators) and the documented
 
 from __future__ import annotations
 
+import math
+
 import casadi as ca
 import numpy as np
 import pytest
 import torch
 from scipy.optimize import brentq, linprog
 
+from tcu_lib import paths
 from tcu_lib.control import (
     MPC,
     RHO,
@@ -25,6 +28,7 @@ from tcu_lib.control import (
     largest_feasible_step,
     snap_inputs,
     stage_cost,
+    trap_scan,
 )
 from tcu_lib.control.estimators import HistoryEstimator, KalmanEstimator
 from tcu_lib.control.ocp import OCP
@@ -35,6 +39,7 @@ from tcu_lib.loop.simulate import run_closed_loop
 from tcu_lib.models.linear import LinearModel
 from tcu_lib.models.nnarx import NNARX, train
 from tcu_lib.plant import TCUPlant
+from tcu_lib.study import experiments
 
 # all tests of this module on one xdist worker: the trained model and the built MPCs are shared fixtures
 pytestmark = pytest.mark.xdist_group("mpc")
@@ -517,6 +522,79 @@ def test_closed_loop_on_the_plant_stays_in_bounds(which, lin, nn):
     assert ticks.success.eq(1.0).all() and np.isfinite(log.T_feed).all()
     # it tracks: within 1.5 K of the reference over the last minute (the NNARX is trained only briefly)
     assert abs(log.T_feed.iloc[-60:].mean() - 49.0) < 1.5
+
+
+# ---------------------------------------------------------------------------- local minima of the NN-MPC
+#: Start temperatures of the trap scan [degC]; with steps of +-5..20 K inside the model's training range
+#: (its r_range) they make 52 steps.
+SCAN_STARTS = (35.0, 40.0, 45.0, 50.0, 55.0, 60.0, 65.0, 70.0, 75.0)
+
+
+@pytest.fixture(scope="module")
+def trap_nn() -> NNARX:
+    """Notebook 03's one-step-trained comparison model (tests/reference/make_reference.py: trap_model)."""
+    return NNARX.load(paths.ROOT / "tests" / "reference" / "nnarx_one_step.json")
+
+
+def test_the_trap_fixture_has_local_minima_a_single_start_keeps(trap_nn):
+    """The premise: from the warm start and the equilibrium guess alone, IPOPT keeps the input at zero
+    after some steps up (measured: 4 of the 52) and reports success with a relaxed terminal constraint."""
+    scan = trap_scan(MPC(trap_nn, multi_start=False), starts=SCAN_STARTS)
+    assert len(scan) == 52
+    trapped = scan[scan.trapped]
+    assert len(trapped) >= 1
+    assert (trapped.r > trapped.T_from).all() and (trapped.u0_heat < 1e-6).all()  # sitting still
+
+
+def test_no_step_of_the_scan_is_trapped(trap_nn):
+    """With the start that heads for the target (the default for the NNARX) no step is trapped: every
+    relaxed plan belongs to a step the hard problem cannot reach either, and it drives the right actuator."""
+    scan = trap_scan(MPC(trap_nn), starts=SCAN_STARTS)
+    assert len(scan) == 52 and not scan.trapped.any()
+    relaxed = scan[scan.relaxed]
+    assert (~relaxed.feasible).all()
+    up, down = relaxed[relaxed.r > relaxed.T_from], relaxed[relaxed.r < relaxed.T_from]
+    assert (up.u0_heat > 0.99).all() and (down.u0_cool > 0.99).all()
+
+
+def test_the_nn_mpc_reaches_every_step_up_within_six_minutes(trap_nn):
+    """Closed loop on the simulated plant (seed 7): each step up is reached (true feed temperature within
+    0.5 K of the reference) within 6 minutes; with a single start the same model never leaves 40 degC."""
+    profile = Steps((0.0, 300.0, 900.0, 1500.0, 2100.0), (40.0, 48.0, 60.0, 45.0, 52.0), 2700.0)
+    ups = [(t, b) for t, a, b in zip(profile.times[1:], profile.levels[:-1], profile.levels[1:], strict=True)
+           if b > a]
+
+    def seconds_to_reach(log):
+        out = []
+        for t_step, r in ups:
+            w = log[(log.t >= t_step) & (log.t < t_step + 600)]
+            hit = w.t[w.T_feed_true >= r - 0.5]
+            out.append(float(hit.iloc[0] - t_step) if len(hit) else math.inf)
+        return out
+
+    log = experiments.run(MPC(trap_nn), profile, 7)
+    assert max(seconds_to_reach(log)) <= 360.0, seconds_to_reach(log)  # measured 66, 281, 80 s
+    assert log.fallback.eq(0).all()
+    # a relaxed plan kept although another start reached the target is logged as a defect; here the only
+    # ones (measured: 3, during the hold at 45 degC) are exact-penalty trades at the edge of feasibility,
+    # a few 1e-4 K short for a much lower stage cost, not traps
+    defects = log[log.defect == 1.0]
+    assert defects.event.str.contains("terminal_defect: kept a plan").all()
+    assert (defects.terminal_violation > TERMINAL_TOL).all() and (defects.terminal_violation < 1e-2).all()
+    stuck = experiments.run(MPC(trap_nn, multi_start=False), profile, 7)
+    assert all(s == math.inf for s in seconds_to_reach(stuck))
+
+
+def test_solutions_say_which_starts_were_tried_and_which_reached_the_target(trap_nn):
+    """After a change of the target the NN-MPC starts from the warm start, the equilibrium guess and the plan
+    heading for the target; here only the last reaches it (the 40 -> 50 degC trap of the fixture)."""
+    mpc = MPC(trap_nn)
+    x = mpc.equilibrium(40.0).x
+    mpc.solve(x, 40.0)
+    sol = mpc.solve(x, 50.0)
+    assert sol.starts == ("shifted", "cold", "toward_target") and sol.reached_by == ("toward_target",)
+    assert sol.start == "toward_target" and not sol.terminal_relaxed and not sol.defect
+    assert sol.u0[0] > 0.99  # full heat
 
 
 # --------------------------------------------------------------------------------------------- bad input

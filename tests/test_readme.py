@@ -28,13 +28,16 @@ def test_readme_layout_matches_the_tree():
     block = README[README.index("## Repository layout"):].split("```")[1]
     lines = block.splitlines()
     start = next(i for i, ln in enumerate(lines) if ln.startswith("tcu_lib/"))
-    listed = {}
+    listed: dict[str, set[str]] = {}
     for ln in lines[start + 1:]:
         if not ln.startswith("  "):
             break
-        folder, names = ln.split(None, 1)
+        if ln.startswith("   "):  # a continuation line of the folder above
+            names = ln
+        else:
+            folder, names = ln.split(None, 1)
         names = names.split("—")[0]
-        listed[folder] = {n.strip() for n in names.split(",") if n.strip()}
+        listed.setdefault(folder, set()).update(n.strip() for n in names.split(",") if n.strip())
     lib = paths.ROOT / "tcu_lib"
     actual = {}
     for init in lib.rglob("__init__.py"):

@@ -14,7 +14,7 @@
 from .cost import stage_cost
 from .equilibrium import REACH_TOL, Equilibrium, EquilibriumSolver, Unreachable, equilibrium
 from .estimators import HistoryEstimator, KalmanEstimator
-from .feasibility import FeasibleStep, largest_feasible_step, step_feasibility
+from .feasibility import FeasibleStep, largest_feasible_step, step_feasibility, trap_scan
 from .ipopt import STATUS_CODES
 from .mpc import INPUT_SNAP, MPC, RHO, SAFE_INPUT, snap_inputs
 from .ocp import DERIVATIVES, FORMULATIONS
@@ -23,4 +23,4 @@ from .solution import TERMINAL_TOL, MPCSolution
 __all__ = ["DERIVATIVES", "FORMULATIONS", "INPUT_SNAP", "MPC", "REACH_TOL", "RHO", "SAFE_INPUT",
            "STATUS_CODES", "TERMINAL_TOL", "Equilibrium", "EquilibriumSolver", "FeasibleStep",
            "HistoryEstimator", "KalmanEstimator", "MPCSolution", "Unreachable", "equilibrium",
-           "largest_feasible_step", "snap_inputs", "stage_cost", "step_feasibility"]
+           "largest_feasible_step", "snap_inputs", "stage_cost", "step_feasibility", "trap_scan"]

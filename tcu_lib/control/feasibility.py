@@ -8,9 +8,11 @@ each model; beyond it the soft terminal constraint of :class:`tcu_lib.control.MP
 from __future__ import annotations
 
 import math
+from collections.abc import Sequence
 from dataclasses import dataclass
 
 import numpy as np
+import pandas as pd
 
 from ..checks import finite, positive
 from .mpc import MPC
@@ -110,3 +112,40 @@ def largest_feasible_step(mpc: MPC, T_from: float, direction: int = 1, *, max_st
         else:
             hi = mid
     return FeasibleStep(T_from, direction, lo, (lo, hi), n)
+
+
+def trap_scan(mpc: MPC, starts: Sequence[float] = (35.0, 45.0, 55.0, 65.0, 75.0),
+              steps: Sequence[float] = (-20.0, -15.0, -10.0, -5.0, 5.0, 10.0, 15.0, 20.0),
+              r_range: tuple[float, float] | None = None) -> pd.DataFrame:
+    """Reference steps from rest, solved as the controller meets them: does the MPC head for the target?
+
+    For each start temperature and step the MPC is reset, solves once at rest at the start's equilibrium
+    (its warm start, as after a hold), then solves for the new reference from the same state. A step is
+    *trapped* when the kept plan relaxes the terminal constraint although the hard problem is feasible
+    (:func:`step_feasibility`): IPOPT sat in a local minimum. References outside ``r_range`` (default the
+    MPC's) are skipped. The MPC is reset afterwards.
+
+    Returns
+    -------
+    DataFrame
+        One row per step: ``T_from``, ``r`` [degC], ``u0_heat``, ``u0_cool``, ``violation`` [K] of the kept
+        plan, ``relaxed``, ``feasible``, ``trapped``, ``starts`` (the initial guesses tried).
+    """
+    lo, hi = mpc.r_range if r_range is None else r_range
+    rows = []
+    for T in starts:
+        for d in steps:
+            r = float(T + d)
+            if not lo <= r <= hi:
+                continue
+            mpc.reset()
+            x0 = mpc.equilibrium(T).x
+            mpc.solve(x0, T)  # the warm start of a controller that has held T
+            sol = mpc.solve(x0, r)
+            feasible = step_feasibility(mpc, T, r) <= TERMINAL_TOL
+            rows.append({"T_from": float(T), "r": r, "u0_heat": float(sol.u0[0]), "u0_cool": float(sol.u0[1]),
+                         "violation": sol.terminal_violation, "relaxed": sol.terminal_relaxed,
+                         "feasible": feasible, "trapped": bool(sol.terminal_relaxed and feasible),
+                         "starts": ",".join(sol.starts)})
+    mpc.reset()
+    return pd.DataFrame(rows)

@@ -120,6 +120,7 @@ from .ipopt import IPOPT_QUIET, STATUS_CODES, SUCCESS_STATUSES
 from .ocp import DERIVATIVES, FORMULATIONS, OCP
 from .prediction import PredictionModel
 from .solution import TERMINAL_TOL, MPCSolution
+from .starts import toward_target
 
 #: Weight rho of the exact l1 penalty on the terminal slacks [K^2 per K]; see the module notes.
 RHO = 1.0e4
@@ -164,6 +165,11 @@ class MPC:
         False: the paper's primal warm start only.
     second_guess : bool
         After a change of the target also solve from the equilibrium guess and keep the lower cost.
+    multi_start : bool, optional
+        After a change of the target, and whenever the kept solution misses the target (relaxed terminal
+        constraint) or failed, also solve from a plan heading for the target at full power
+        (:func:`tcu_lib.control.starts.toward_target`); the lowest cost wins. Default: on for the NNARX
+        (a nonconvex problem), off for the linear model (a convex QP: one optimum).
     max_iter : int
         IPOPT ``max_iter`` per solve.
     max_wall_time : float
@@ -192,12 +198,13 @@ class MPC:
     fallback : Fallback
         The same as flags (:class:`tcu_lib.events.Fallback`).
     info : dict of float
-        Logged by the simulator per tick: ``solve_time`` [s] (the whole step), ``ipopt_time`` [s] (the
-        solve), ``iterations``, ``objective``, ``penalty``, ``success`` (0/1), ``status_code``
-        (:data:`STATUS_CODES`), ``terminal_violation``, ``terminal_relaxed`` (0/1), ``lam_terminal``,
-        ``n_solves``, ``r_used``, ``y_eq``, ``u_eq_heat``, ``u_eq_cool``, ``reachable`` (0/1), ``y_pred``
-        (predicted next output). Entries that do not apply to a tick are NaN. The loop replaces
-        ``solve_time`` by the wall time of the whole tick (estimation included).
+        Logged by the simulator per tick: ``solve_time`` [s] (the whole step), ``ipopt_time`` [s] (the solve),
+        ``iterations``, ``objective``, ``penalty``, ``success`` (0/1), ``status_code`` (:data:`STATUS_CODES`),
+        ``terminal_violation`` [K], ``terminal_relaxed`` (0/1), ``defect`` (0/1: a relaxed plan kept although
+        another start reached the target), ``lam_terminal``, ``n_solves``, ``r_used``, ``y_eq``,
+        ``u_eq_heat``, ``u_eq_cool``, ``reachable`` (0/1), ``y_pred`` (predicted next output). Entries that do
+        not apply to a tick are NaN. The loop replaces ``solve_time`` by the wall time of the whole tick
+        (estimation included).
     last : MPCSolution or None
         The solution of the last :meth:`step` or :meth:`solve`.
 
@@ -213,12 +220,13 @@ class MPC:
 
     period_s = MODEL_PERIOD_S
     _INFO_KEYS = ("solve_time", "ipopt_time", "iterations", "objective", "penalty", "success", "status_code",
-                  "terminal_violation", "terminal_relaxed", "lam_terminal", "n_solves", "r_used",
+                  "terminal_violation", "terminal_relaxed", "defect", "lam_terminal", "n_solves", "r_used",
                   "y_eq", "u_eq_heat", "u_eq_cool", "reachable", "y_pred")
 
     def __init__(self, model, horizon: int = HORIZON, lam: float = LAMBDA, *, formulation: str = "lifted",
                  terminal: str = "soft", rho: float = RHO, dual_warm_start: bool = True,
-                 second_guess: bool = True, max_iter: int = 1000, max_wall_time: float = 2.5,
+                 second_guess: bool = True, multi_start: bool | None = None, max_iter: int = 1000,
+                 max_wall_time: float = 2.5,
                  tol: float = 1e-8, r_range: tuple[float, float] | None = None,
                  derivatives: str = "hand", ipopt_options: dict | None = None, strict: bool | None = None):
         self.m = PredictionModel(model)
@@ -238,6 +246,8 @@ class MPC:
         self.formulation, self.terminal = formulation, terminal
         self.rho = positive(rho, "MPC: rho")
         self.dual_warm_start, self.second_guess = bool(dual_warm_start), bool(second_guess)
+        # the linear model's problem is a convex QP: another start cannot find a better optimum
+        self.multi_start = (self.m.kind == "nnarx") if multi_start is None else bool(multi_start)
         self.max_iter = int(max_iter)
         self.max_wall_time = positive(max_wall_time, "MPC: max_wall_time")
         self.tol = positive(tol, "MPC: tol")
@@ -388,11 +398,18 @@ class MPC:
         def cold() -> Attempt:
             return "cold", self._solver_cold, ocp.guess(x, np.tile(eq.u, (Np, 1)), eq, hard), None, None
 
+        def heading() -> Attempt:
+            U = toward_target(ocp, self.m, x, eq)
+            return "toward_target", self._solver_cold, ocp.guess(x, U, eq, hard), None, None
+
         prev = self._warm
         attempts: list[Attempt]
-        if (initial is None and prev is not None and prev.terminal == terminal
+        own_starts = initial is None  # the controller chooses its starts (an explicit one is used alone)
+        target_changed = True
+        if (own_starts and prev is not None and prev.terminal == terminal
                 and prev.cost_weight == cost_weight and prev.equilibrium is not None):
             same_target = np.array_equal(prev.equilibrium.x, eq.x) and prev.r == r
+            target_changed = not same_target
             w_s, lx_s, lg_s = ocp.shift(prev, x, eq)
             if same_target and self._solver_warm is not None:
                 attempts = [("shifted+dual", self._solver_warm, w_s, lx_s, lg_s)]
@@ -407,6 +424,9 @@ class MPC:
 
         best: MPCSolution | None = None
         total_iter, n_solves = 0, 0
+        tried: list[str] = []
+        reached: list[str] = []  # starts whose solution meets the terminal equality
+        headed = not (own_starts and self.multi_start)
         while attempts:
             if n_solves and time.perf_counter() - t0 > 0.5 * self.max_wall_time:
                 break  # no time left for a second guess
@@ -423,13 +443,21 @@ class MPC:
             n_solves += 1
             total_iter += iters
             cand = self._unpack(sol, status, iters, p, eq, terminal, x, r, label, cost_weight)
+            tried.append(label)
+            if cand.success and cand.terminal_violation <= TERMINAL_TOL:
+                reached.append(label)
             if best is None or (cand.success and (not best.success or cand.nlp_objective < best.nlp_objective
                                                   - 1e-9 * (1.0 + abs(best.nlp_objective)))):
                 best = cand
             if label == "shifted+dual" and not cand.success and self.second_guess:
                 attempts.append(cold())  # the dual warm start failed: try once more from the cold guess
+            if not attempts and not headed and (target_changed or not best.success or best.terminal_relaxed):
+                # nonconvex NNARX problem: also start from a plan heading for the target at full power
+                headed = True
+                attempts.append(heading())
         assert best is not None  # the first attempt always runs
         best.iterations, best.n_solves = total_iter, n_solves
+        best.starts, best.reached_by = tuple(tried), tuple(reached)
         best.solve_time = time.perf_counter() - t0
         self._warm = best if best.success else None  # a failure leaves no stale warm start behind
         self.last = best
@@ -526,7 +554,10 @@ class MPC:
                 if sol.success:
                     u = sol.u0
                     self._plan, self._plan_age = sol, 0
-                    if sol.terminal_relaxed:
+                    if sol.defect:
+                        events.append(f"terminal_defect: kept a plan {sol.terminal_violation:.3g} K short of "
+                                      f"the target although start(s) {', '.join(sol.reached_by)} reached it")
+                    elif sol.terminal_relaxed:
                         events.append(f"terminal_relaxed: max |x_Np - x_eq| = {sol.terminal_violation:.3g} "
                                       f"(the step is too large for the horizon)")
                 else:
@@ -552,7 +583,7 @@ class MPC:
                         penalty=sol.penalty, success=float(sol.success), status_code=float(sol.status_code),
                         terminal_violation=sol.terminal_violation,
                         terminal_relaxed=float(sol.terminal_relaxed), lam_terminal=sol.lam_terminal,
-                        n_solves=float(sol.n_solves), y_pred=float(sol.y_plan[1]))
+                        n_solves=float(sol.n_solves), y_pred=float(sol.y_plan[1]), defect=float(sol.defect))
         else:
             info.update(success=0.0, status_code=float(STATUS_CODES["not_solved"]), iterations=0.0,
                         n_solves=0.0)

@@ -62,6 +62,10 @@ class MPCSolution:
         IPOPT calls made (2 when a second guess was tried, 0 when the checks stopped the solve).
     cost_weight : float
         Factor of the stage cost in this solve (1, except in feasibility checks).
+    starts : tuple of str
+        Every initial guess IPOPT was started from in this call, in order.
+    reached_by : tuple of str
+        The starts whose solution met the terminal equality (violation <= :data:`TERMINAL_TOL`).
     """
 
     u0: np.ndarray
@@ -84,6 +88,8 @@ class MPCSolution:
     start: str = "cold"
     n_solves: int = 1
     cost_weight: float = 1.0
+    starts: tuple[str, ...] = ()
+    reached_by: tuple[str, ...] = ()
     w: np.ndarray | None = field(default=None, repr=False)  # primal solution (for the warm start)
     lam_x: np.ndarray | None = field(default=None, repr=False)
     lam_g: np.ndarray | None = field(default=None, repr=False)
@@ -104,6 +110,12 @@ class MPCSolution:
     def nlp_objective(self) -> float:
         """What IPOPT minimised: cost_weight * objective + penalty."""
         return self.cost_weight * self.objective + self.penalty
+
+    @property
+    def defect(self) -> bool:
+        """The kept plan misses the target (terminal constraint relaxed) although another start of the same
+        solve reached it: a local minimum was kept; :class:`~tcu_lib.control.MPC` logs it."""
+        return bool(self.terminal_relaxed and self.reached_by)
 
     @property
     def status_code(self) -> int:

@@ -15,6 +15,8 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from ..settings import MODEL_PERIOD_S
+
 
 @dataclass(frozen=True)
 class Steps:
@@ -65,7 +67,7 @@ class Steps:
 
 def random_steps(rng: np.random.Generator, duration_s: float, low: float, high: float,
                  hold_min_s: float, hold_max_s: float, start: float | None = None,
-                 min_jump: float = 2.0, quantum_s: float = 6.0) -> Steps:
+                 min_jump: float = 2.0, quantum_s: float = MODEL_PERIOD_S) -> Steps:
     """Draw a persistently exciting random step reference.
 
     Parameters

@@ -41,6 +41,7 @@ from tqdm.auto import tqdm
 
 from ..events import Fallback, is_programming_error, resolve_strict
 from ..protocols import Controller, Estimator, Plant
+from ..settings import BUDGET_S
 from .faults import Fault, FaultInjector
 from .modulation import BOUND_TOL, DeltaModulator
 
@@ -71,7 +72,7 @@ def _validate_input(u: Any) -> tuple[float, float]:
 def run_closed_loop(plant: Plant, controller: Controller,
                     reference: Callable[[float], float] | Sequence[float], duration_s: int, *,
                     estimator: Estimator | None = None, delay: str | int = "none",
-                    budget_s: float | None = 3.0, u_init: tuple[float, float] = (0.0, 0.0),
+                    budget_s: float | None = BUDGET_S, u_init: tuple[float, float] = (0.0, 0.0),
                     modulator: DeltaModulator | None = None, progress: bool = False,
                     faults: Sequence[Fault] = (), strict: bool | None = None) -> pd.DataFrame:
     """Run ``controller`` on ``plant`` for ``duration_s`` seconds and log every second.

@@ -19,7 +19,7 @@ import numpy as np
 import pandas as pd
 
 from ..events import Fallback
-from ..settings import COST_WINDOW_MIN, LAMBDA
+from ..settings import BUDGET_S, COST_WINDOW_MIN, LAMBDA
 
 #: Paper values (Table 1): tracking, energy and total cost per controller.
 PAPER_TABLE = {
@@ -77,7 +77,7 @@ def costs(log: pd.DataFrame, lam: float = LAMBDA, t0_min: float = COST_WINDOW_MI
     return {"tracking": tracking, "energy": energy, "total": tracking + energy, "n": int(sel.sum())}
 
 
-def solver_statistics(log: pd.DataFrame, budget_s: float = 3.0, near_fraction: float = 0.5) -> dict:
+def solver_statistics(log: pd.DataFrame, budget_s: float = BUDGET_S, near_fraction: float = 0.5) -> dict:
     """Per-controller solver statistics of a closed-loop log (MPC logs carry ``solve_time`` per tick).
 
     Fallbacks are read from the log's ``fallback`` code column (:class:`tcu_lib.events.Fallback`): a row
@@ -88,8 +88,11 @@ def solver_statistics(log: pd.DataFrame, budget_s: float = 3.0, near_fraction: f
     dict
         ``solves``, ``median_solve_ms``, ``p90_solve_ms``, ``max_solve_ms`` (NaN without solve times),
         ``fallbacks`` (rows with a nonzero code), ``budget_overruns``, ``programming_errors`` (rows flagged
-        :attr:`~tcu_lib.events.Fallback.PROGRAMMING_ERROR`: caught bugs, which a study must show), and
-        ``near_budget`` (True if any solve took more than ``near_fraction`` of the budget).
+        :attr:`~tcu_lib.events.Fallback.PROGRAMMING_ERROR`: caught bugs, which a study must show),
+        ``relaxed`` (MPC ticks whose plan relaxed the terminal constraint) and ``max_violation_K`` (the
+        largest terminal violation among them, NaN without one), ``defects`` (relaxed plans kept although
+        another start reached the target) and ``max_defect_K``, and ``near_budget`` (True if any solve took
+        more than ``near_fraction`` of the budget).
 
     Raises
     ------
@@ -107,6 +110,12 @@ def solver_statistics(log: pd.DataFrame, budget_s: float = 3.0, near_fraction: f
            "max_solve_ms": float(st.max() * 1e3) if st.size else float("nan"),
            "fallbacks": int(np.count_nonzero(code)),
            "budget_overruns": int(np.count_nonzero(code & Fallback.BUDGET_OVERRUN)),
-           "programming_errors": int(np.count_nonzero(code & Fallback.PROGRAMMING_ERROR)),
-           "near_budget": bool(st.size and st.max() > near_fraction * budget_s)}
+           "programming_errors": int(np.count_nonzero(code & Fallback.PROGRAMMING_ERROR))}
+    for name, flag in (("relaxed", "terminal_relaxed"), ("defect", "defect")):
+        hit = (log[flag].to_numpy(dtype=float) == 1.0) if flag in log else np.zeros(len(log), dtype=bool)
+        viol = log["terminal_violation"].to_numpy(dtype=float)[hit] if hit.any() else np.array([])
+        out["relaxed" if name == "relaxed" else "defects"] = int(hit.sum())
+        out["max_violation_K" if name == "relaxed" else "max_defect_K"] = (
+            float(viol.max()) if viol.size else float("nan"))
+    out["near_budget"] = bool(st.size and st.max() > near_fraction * budget_s)
     return out

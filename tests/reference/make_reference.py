@@ -1,6 +1,6 @@
 """Regenerate the stored closed-loop reference trajectories of ``tests/test_reference_trajectories.py``.
 
-Usage (from any folder; takes about 15 s on one core)::
+Usage (from any folder; takes about 30 s on one core)::
 
     .venv/bin/python tests/reference/make_reference.py
 
@@ -10,12 +10,15 @@ What it writes, all into ``tests/reference/`` (through :mod:`tcu_lib.io`, atomic
     The two small models the references use, built deterministically from a seeded PI data set of the
     simulated water unit (two 2400 s training experiments and one 1800 s validation experiment, with the
     gains and reference ranges of notebook 01, resampled to 6 s): the linear model of eq. (4) fitted by
-    maximum likelihood (:func:`tcu_lib.linear.fit_mle`, Section III-B) and an NNARX of the paper's
-    architecture (N = 8, 10 tanh neurons, eqs. 6-10) trained 600 seeded epochs (:func:`tcu_lib.nnarx.train`,
-    Section III-D). They are rough but real models (the NNARX's free-run validation RMSE is about 1 K);
-    they are test fixtures, not the study's models (those live in ``models/``).
+    maximum likelihood (:func:`tcu_lib.models.linear.fit_mle`, Section III-B) and an NNARX of the paper's
+    architecture (N = 8, 10 tanh neurons, eqs. 6-10) trained 600 seeded epochs
+    (:func:`tcu_lib.models.nnarx.train`, Section III-D). They are rough but real models (the NNARX's free-run
+    validation RMSE is about 1 K); they are test fixtures, not the study's models (those live in ``models/``).
+``nnarx_one_step.json``
+    Notebook 03's comparison model (:func:`trap_model`: the study's data set, the one-step reading of eq. 13),
+    whose OCP has local minima after steps up: the fixture of the NN-MPC's trap tests in ``test_mpc.py``.
 ``closed_loop_pi.csv``, ``closed_loop_linear_mpc.csv``, ``closed_loop_nn_mpc.csv``
-    A 5-minute closed loop of each controller (:func:`tcu_lib.experiments.run`: r = 50 degC, a step to
+    A 5-minute closed loop of each controller (:func:`tcu_lib.study.experiments.run`: r = 50 degC, a step to
     56 degC at 120 s, plant seed :data:`PLANT_SEED`; MPCs with the fixed 1 s delay and the 3 s budget of the
     study). Columns :data:`COLUMNS`, one row per second, floats at ``%.17g`` (every double round-trips
     exactly, so the PI reference can be compared bit for bit). No wall times.
@@ -125,6 +128,20 @@ def build_models() -> tuple[LinearModel, NNARX, dict, TrainResult]:
     return linear, nnarx, summary, result
 
 
+def trap_model() -> TrainResult:
+    """Notebook 03's comparison model: the paper's NNARX trained on the study's data set (``data/``, written
+    by notebook 01) with the literal one-step reading of eq. (13), seed 0, 1500 epochs (about 11 s).
+
+    Its response to small inputs is not monotonic, so the NN-MPC's OCP has local minima in which the input
+    stays at zero after a step up: the fixture of ``tests/test_mpc.py``'s trap tests.
+    """
+    data = dataset.load_dataset(paths.DATA)
+    tr = [resample(d) for d in data.train.values()]
+    va = resample(next(iter(data.validation.values())))
+    return train({"N": 8, "hidden": 10}, tr, va, loss_mode="one_step", max_epochs=1500, seed=0,
+                 input_bounds=(0.0, 1.0), progress=False)
+
+
 def run_references(linear: LinearModel, nnarx: NNARX) -> dict[str, pd.DataFrame]:
     """The full closed-loop logs of the three controllers (fresh controllers, same plant seed)."""
     controllers = experiments.make_controllers(linear, nnarx, KP, KI)
@@ -136,11 +153,10 @@ def run_references(linear: LinearModel, nnarx: NNARX) -> dict[str, pd.DataFrame]
 def nominal_problems(log: pd.DataFrame) -> list[str]:
     """Why a run is not a fit reference: events other than the PI's saturation note, slow solves."""
     problems = []
-    events = log["event"].fillna("").astype(str)
-    bad = events.str.contains("fallback|solver_failed|mpc_error|controller_error|budget_overrun|state_reset")
+    bad = log["fallback"].to_numpy() != 0  # any fallback code (tcu_lib.events.Fallback)
     if bad.any():
-        k = int(np.argmax(bad.to_numpy()))
-        problems.append(f"event at t = {log.t.iloc[k]:g} s: {events.iloc[k]}")
+        k = int(np.argmax(bad))
+        problems.append(f"fallback at t = {log.t.iloc[k]:g} s: {log.event.iloc[k]}")
     if "solve_time" in log:
         worst = float(log["solve_time"].max())
         if worst > MAX_SOLVE_FRACTION * BUDGET_S:
@@ -162,7 +178,8 @@ def main() -> int:
     if problems:
         raise RuntimeError(f"make_reference: the reference runs are not nominal, nothing written: {problems}")
     files = {"linear.json": linear.save(FOLDER / "linear.json"),
-             "nnarx.json": result.save(FOLDER / "nnarx.json")}
+             "nnarx.json": result.save(FOLDER / "nnarx.json"),
+             "nnarx_one_step.json": trap_model().save(FOLDER / "nnarx_one_step.json")}
     for name, log in logs.items():
         files[FILES[name]] = io.write_csv(FOLDER / FILES[name], reference_frame(log), float_format="%.17g")
     meta = {

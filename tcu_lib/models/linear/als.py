@@ -1,0 +1,253 @@
+r"""Noise covariances of eq. (4) by autocovariance least squares (ALS), and the data it is applied to.
+
+The Kalman filter of the linear MPC needs :math:`Q = \mathrm{diag}(q_1, q_2)` and :math:`R`. The paper takes
+them from the maximum-likelihood fit (:func:`~tcu_lib.models.linear.fit_mle`); on this plant that fit puts all
+the noise into the random walk of :math:`x^1` and none into :math:`R`, because the likelihood of the whole
+identification data set is dominated by the model's errors on 10-20 K ramps (``docs/linear_mle.md``). The
+deployed filter takes its covariances from the method of Odelson, Rajamani and Rawlings (*A new
+autocovariance least-squares method for estimating noise covariances*, Automatica 42, 2006):
+
+Run any stable predictor :math:`\hat x_{k+1} = A\hat x_k + B u_k + L(y_k - C\hat x_k)` over the data. Its
+innovations :math:`\mathcal Y_k = y_k - C\hat x_k` have, for the true :math:`(Q, R)`, the autocovariances
+
+.. math::
+
+    \mathcal C_0 = C P C' + R, \qquad
+    \mathcal C_j = C \bar A^j P C' - C \bar A^{j-1} L R \quad (j \ge 1), \qquad
+    P = \bar A P \bar A' + Q + L R L', \quad \bar A = A - LC,
+
+which are *linear* in :math:`(q_1, q_2, R)`. The sample autocovariances :math:`\hat{\mathcal C}_0 ..
+\hat{\mathcal C}_{n-1}` then give :math:`(q_1, q_2, R)` by non-negative least squares (:func:`als`). The
+estimate is consistent for any stabilising :math:`L` when the model is right.
+
+Which data: ALS assumes the linear model holds, which for this nonlinear unit is true near an operating
+point, not across a ramp. :func:`settled_holds` cuts the identification experiments to their settled holds
+(the reference constant, the first minutes after each step dropped): the routine steady operation ALS was
+designed for. :func:`measurement_noise_floor` estimates :math:`R` from the 1 s log itself (half the variance
+of one-second differences of the measurement in those holds): the noise that no 6 s model can predict.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+from collections.abc import Sequence
+from dataclasses import dataclass
+
+import numpy as np
+import pandas as pd
+import scipy.linalg
+import scipy.optimize
+
+from ...checks import integer, positive
+from ...data.experiments import as_experiment_list, experiment_arrays
+from ...data.resampling import resample
+from .model import LinearModel
+
+#: Lags of the sample autocovariance used by default (1 minute at 6 s: the filter's error decays within it).
+N_LAGS = 10
+#: Samples at the start of each segment left out while the predictor forgets its initial state.
+BURN_IN = 10
+#: A variance estimated at its bound (0) is stored as this [K^2], so that Q and R stay positive definite.
+VARIANCE_FLOOR = 1e-12
+
+
+@dataclass(frozen=True)
+class ALSResult:
+    """Outcome of :func:`als`.
+
+    Attributes
+    ----------
+    q1, q2, R : float
+        Estimated noise variances [K^2] (``R`` as given when it was fixed).
+    autocovariance : ndarray (n_lags,)
+        The sample autocovariances of the innovations [K^2].
+    fitted : ndarray (n_lags,)
+        The autocovariances of the estimate.
+    n_samples : int
+        Innovations used (after each segment's burn-in).
+    R_fixed : bool
+        ``R`` was given, not estimated.
+    """
+
+    q1: float
+    q2: float
+    R: float
+    autocovariance: np.ndarray
+    fitted: np.ndarray
+    n_samples: int
+    R_fixed: bool
+
+    @property
+    def Q(self) -> np.ndarray:
+        """:math:`\\mathrm{diag}(q_1, q_2)` [K^2]."""
+        return np.diag([self.q1, self.q2])
+
+
+def steady_predictor_gain(model: LinearModel, Q: np.ndarray, R: float) -> np.ndarray:
+    """Steady predictor gain :math:`L = A K` of the Kalman filter with covariances (Q, R), shape (2, 1)."""
+    A, C = model.A, model.C
+    P = scipy.linalg.solve_discrete_are(A.T, C.T, np.asarray(Q, dtype=float), np.array([[float(R)]]))
+    return A @ (P @ C.T / ((C @ P @ C.T).item() + R))
+
+
+def innovations(model: LinearModel, L: np.ndarray, y: np.ndarray, u: np.ndarray) -> np.ndarray:
+    """Innovations :math:`y_k - C\\hat x_k` of the predictor with gain ``L`` over one segment, from
+    :math:`\\hat x_0 = [y_0, y_0]`."""
+    A, B = model.A, model.B
+    x = np.array([y[0], y[0]], dtype=float)
+    out = np.empty(len(y))
+    for k in range(len(y)):
+        e = y[k] - x[1]
+        out[k] = e
+        # x_{k+1} = A x_k + B u_k + L e_k
+        x = A @ x + B @ u[k] + L[:, 0] * e
+    return out
+
+
+def autocovariance_map(model: LinearModel, L: np.ndarray, n_lags: int) -> np.ndarray:
+    r"""The linear map from :math:`(q_1, q_2, R)` to the innovations' autocovariances :math:`\mathcal C_0 ..
+    \mathcal C_{n-1}` of the predictor with gain ``L``: shape (n_lags, 3), one column per unit variance."""
+    A_bar = model.A - L @ model.C
+    C = model.C
+    cols = []
+    for Qb, Rb in ((np.diag([1.0, 0.0]), 0.0), (np.diag([0.0, 1.0]), 0.0), (np.zeros((2, 2)), 1.0)):
+        # P = A_bar P A_bar' + Q + L R L'
+        P = scipy.linalg.solve_discrete_lyapunov(A_bar, Qb + L @ L.T * Rb)
+        col = [(C @ P @ C.T).item() + Rb]
+        Aj = np.eye(2)
+        for _ in range(1, n_lags):
+            # C_j = C A_bar^j P C' - C A_bar^(j-1) L R
+            col.append((C @ (A_bar @ Aj) @ P @ C.T).item() - (C @ Aj @ L).item() * Rb)
+            Aj = A_bar @ Aj
+        cols.append(col)
+    return np.array(cols).T
+
+
+def als(model: LinearModel, segments: Sequence, *, L: np.ndarray | None = None, n_lags: int = N_LAGS,
+        R: float | None = None, burn_in: int = BURN_IN) -> ALSResult:
+    r"""Estimate :math:`(q_1, q_2, R)` of eq. (4) by autocovariance least squares.
+
+    Parameters
+    ----------
+    model : LinearModel
+        Supplies A, B, C (its own noise covariances are not used, except for the default gain).
+    segments : DataFrame or list of DataFrames
+        Resampled experiments or pieces of them (``t``, ``T_feed``, ``u_heat``, ``u_cool`` at 6 s).
+    L : ndarray (2, 1), optional
+        Predictor gain; default the steady gain of the model's own noise model (any stable gain will do).
+    n_lags : int
+        Autocovariance lags :math:`0..n-1` fitted.
+    R : float, optional
+        Fix the measurement noise variance (e.g. from :func:`measurement_noise_floor`) and estimate only
+        :math:`q_1, q_2`.
+    burn_in : int
+        Innovations dropped at the start of each segment.
+
+    Returns
+    -------
+    ALSResult
+
+    Raises
+    ------
+    ValueError
+        A segment shorter than ``burn_in + n_lags`` rows, bad data (:func:`~tcu_lib.data.experiments.
+        experiment_arrays`), or an unstable ``L``.
+    """
+    n_lags = integer(n_lags, "als: n_lags", minimum=2)
+    burn_in = integer(burn_in, "als: burn_in")
+    if L is None:
+        L = steady_predictor_gain(model, model.Q, max(model.R, 1e-9))
+    L = np.asarray(L, dtype=float).reshape(2, 1)
+    if np.max(np.abs(np.linalg.eigvals(model.A - L @ model.C))) >= 1.0:
+        raise ValueError("als: the predictor gain L must make A - L C stable")
+    E = []
+    for i, seg in enumerate(as_experiment_list(segments, "als: segments")):
+        y, u = experiment_arrays(seg, f"als: segment {i}", period_s=model.dt, min_rows=burn_in + n_lags)
+        E.append(innovations(model, L, y[:, 0], u)[burn_in:])
+    # sample autocovariances, pooled over the segments (each pair within one segment)
+    C_hat = np.array([sum(float(e[j:] @ e[:len(e) - j]) for e in E) / sum(len(e) - j for e in E)
+                      for j in range(n_lags)])
+    M = autocovariance_map(model, L, n_lags)
+    if R is None:
+        theta, _ = scipy.optimize.nnls(M, C_hat)
+    else:
+        R = positive(R, "als: R", allow_zero=True)
+        qs, _ = scipy.optimize.nnls(M[:, :2], C_hat - M[:, 2] * R)
+        theta = np.append(qs, R)
+    return ALSResult(q1=float(theta[0]), q2=float(theta[1]), R=float(theta[2]), autocovariance=C_hat,
+                     fitted=M @ theta, n_samples=int(sum(len(e) for e in E)), R_fixed=R is not None)
+
+
+def settled_holds(experiment: pd.DataFrame, settle_s: float = 180.0,
+                  min_rows: int = 40) -> list[pd.DataFrame]:
+    """The settled holds of one resampled experiment: the pieces with a constant reference, from
+    ``settle_s`` after each step until the next, at least ``min_rows`` long (needs the ``r`` column)."""
+    if "r" not in experiment:
+        raise ValueError("settled_holds: the experiment has no reference column 'r'")
+    r = experiment["r"].to_numpy(dtype=float)
+    t = experiment["t"].to_numpy(dtype=float)
+    starts = [0, *(np.flatnonzero(np.diff(r) != 0) + 1)]
+    ends = [*starts[1:], len(r)]
+    out = []
+    for a, b in zip(starts, ends, strict=True):
+        first = int(np.searchsorted(t, t[a] + settle_s))
+        if b - first >= min_rows:
+            out.append(experiment.iloc[first:b].reset_index(drop=True))
+    return out
+
+
+def measurement_noise_floor(log: pd.DataFrame, settle_s: float = 180.0) -> float:
+    """Measurement noise variance [K^2] of a 1 s log: half the variance of the one-second differences of
+    ``T_feed`` in its settled holds (where the process moves by far less than the sensor's noise and
+    resolution in one second)."""
+    diffs = [np.diff(seg["T_feed"].to_numpy(dtype=float)) for seg in settled_holds(log, settle_s, 60)]
+    if not diffs:
+        raise ValueError("measurement_noise_floor: the log has no settled hold of a minute or more")
+    d = np.concatenate(diffs)
+    return float(np.var(d) / 2.0)
+
+
+def als_fixed_point(model: LinearModel, segments: Sequence, *, R: float | None = None, n_lags: int = N_LAGS,
+                    max_iter: int = 30, rtol: float = 1e-6) -> ALSResult:
+    """:func:`als` iterated on its own filter: the innovations of step i come from the steady Kalman gain of
+    estimate i-1 (the first from the model's own noise model), until the estimate changes by less than
+    ``rtol``. At the fixed point the covariances describe the innovations of the filter that uses them."""
+    L = None
+    res = als(model, segments, L=L, n_lags=n_lags, R=R)
+    for _ in range(max_iter):
+        L = steady_predictor_gain(model, np.diag([max(res.q1, VARIANCE_FLOOR), max(res.q2, VARIANCE_FLOOR)]),
+                                  max(res.R, VARIANCE_FLOOR))
+        new = als(model, segments, L=L, n_lags=n_lags, R=R)
+        done = np.allclose([new.q1, new.q2, new.R], [res.q1, res.q2, res.R], rtol=rtol, atol=1e-12)
+        res = new
+        if done:
+            return res
+    raise ValueError(f"als_fixed_point: no fixed point within {max_iter} iterations (last q1 = {res.q1:.3g}, "
+                     f"q2 = {res.q2:.3g}, R = {res.R:.3g})")
+
+
+def deployed_noise_model(model: LinearModel, logs: Sequence[pd.DataFrame], *, settle_s: float = 180.0,
+                         n_lags: int = N_LAGS) -> tuple[LinearModel, ALSResult]:
+    r"""The noise model of the deployed linear MPC, from the identification logs alone.
+
+    :math:`R` is the measurement noise floor of the 1 s logs (:func:`measurement_noise_floor`, averaged over
+    the logs), :math:`q_1, q_2` the fixed point of ALS (:func:`als_fixed_point`) with that :math:`R` on the
+    settled holds of the resampled logs. Nothing here looks at a closed-loop cost.
+
+    Returns
+    -------
+    (LinearModel, ALSResult)
+        ``model`` with these covariances (a variance ALS puts at its bound, 0, is stored as
+        :data:`VARIANCE_FLOOR` so that Q stays positive definite; it has no effect on the gain), and the
+        ALS result. ``fit_info["noise_model"]`` records the method and the numbers.
+    """
+    R = float(np.mean([measurement_noise_floor(log, settle_s) for log in logs]))
+    segments = [seg for log in logs for seg in settled_holds(resample(log, period_s=model.dt), settle_s)]
+    res = als_fixed_point(model, segments, R=R, n_lags=n_lags)
+    info = dict(model.fit_info or {})
+    info["noise_model"] = {"method": "ALS fixed point on the settled holds, R from 1 s differences",
+                           "settle_s": settle_s, "n_lags": n_lags, "n_samples": res.n_samples,
+                           "n_segments": len(segments), "q1": res.q1, "q2": res.q2, "R": res.R}
+    Q = np.diag([max(res.q1, VARIANCE_FLOOR), max(res.q2, VARIANCE_FLOOR)])
+    deployed = dataclasses.replace(model, Q=Q, R=max(res.R, VARIANCE_FLOOR), fit_info=info)
+    return deployed, res
