@@ -46,6 +46,9 @@ class Fallback(enum.IntFlag):
     PROGRAMMING_ERROR = 128
     #: The reference was not finite.
     BAD_REFERENCE = 256
+    #: The plausibility monitor found the feed sensor implausible: the controller read a substitute (the
+    #: return sensor) or, with no plausible sensor left, was skipped for the safe input.
+    IMPLAUSIBLE_MEASUREMENT = 512
 
 
 def is_programming_error(exc: BaseException) -> bool:

@@ -15,8 +15,10 @@ import matplotlib.pyplot as plt
 
 from . import io
 
-#: Colours for the three controllers, used by every figure of the study.
-COLORS = {"PI": "#1b9e77", "Linear MPC": "#d95f02", "NN-MPC": "#7570b3", "reference": "#444444"}
+#: Colours of the controllers (and the reference), used by every figure of the study.
+COLORS = {"PI": "#1b9e77", "Linear MPC": "#d95f02", "NN-MPC": "#7570b3", "reference": "#444444",
+          # the two linear MPCs of Table 1: the paper's in its colour, the deployed one in a lighter orange
+          "Linear MPC, MLE noise model": "#d95f02", "Linear MPC, ALS noise model": "#e6ab02"}
 
 STYLE = {
     "figure.figsize": (7.0, 3.6),

@@ -32,3 +32,6 @@ BUDGET_S = 3.0
 MPC_DELAY_S = 1
 #: Averaging window of the Table 1 costs [min] (paper Section V: t0 = 10 min, t_end = 56 min).
 COST_WINDOW_MIN = (10.0, 56.0)
+#: Input applied when no better fallback exists (the MPC's last resort, the monitor's safe reaction):
+#: heater and cooling valve off.
+SAFE_INPUT = (0.0, 0.0)

@@ -5,6 +5,8 @@
 * :func:`nnarx_test_system`: a small nonlinear thermal system at 6 s (temperature-dependent cooling), for the
   NNARX tests and training benchmark.
 * :func:`reference_script`: ``tests/reference/make_reference.py`` as a module (settings of the stored runs).
+* :func:`reference_models`: the small models of ``tests/reference`` by role, ready for
+  ``experiments.make_controllers(**reference_models(), ...)``.
 
 The benchmarks import this module from ``tests/`` so that they measure exactly the systems the tests check.
 """
@@ -20,6 +22,8 @@ import pandas as pd
 from tcu_lib import paths
 from tcu_lib.models.linear import LinearModel
 
+#: Folder of the stored reference models and trajectories.
+REFERENCE = paths.ROOT / "tests" / "reference"
 #: Sampling period of both synthetic systems [s].
 DT = 6.0
 
@@ -81,3 +85,14 @@ def reference_script():
         sys.modules["make_reference"] = module
         spec.loader.exec_module(module)
     return sys.modules["make_reference"]
+
+
+def reference_models() -> dict:
+    """The models of ``tests/reference`` (made by its script): ``linear`` (maximum likelihood), ``deployed``
+    (the same with the ALS noise model) and ``nnarx``, keyed like the arguments of
+    :func:`tcu_lib.study.experiments.make_controllers`."""
+    from tcu_lib.models.nnarx import NNARX
+
+    return {"linear": LinearModel.load(REFERENCE / "linear.json"),
+            "deployed": LinearModel.load(REFERENCE / "linear_deployed.json"),
+            "nnarx": NNARX.load(REFERENCE / "nnarx.json")}

@@ -25,6 +25,7 @@ from tcu_lib.models.linear.als import (
     innovations,
     measurement_noise_floor,
     settled_holds,
+    steady_kalman_gain,
     steady_predictor_gain,
 )
 from tcu_lib.plant.params import WATER
@@ -151,3 +152,17 @@ def test_bad_arguments():
         settled_holds(df)
     with pytest.raises(ValueError, match="no settled hold of a minute or more"):
         measurement_noise_floor(df.assign(r=np.arange(30.0)))
+
+
+def test_steady_kalman_gain_is_filterpys_converged_gain():
+    """An independent route: filterpy's KalmanFilter iterated to convergence on eq. (4) reaches the gain of
+    the Riccati solution (1e-9: 400 steps contract the covariance error far below that)."""
+    from filterpy.kalman import KalmanFilter
+
+    kf = KalmanFilter(dim_x=2, dim_z=1)
+    kf.F, kf.H, kf.Q, kf.R, kf.P = TRUE.A, TRUE.C, TRUE.Q, np.array([[TRUE.R]]), np.eye(2)
+    for _ in range(400):
+        kf.predict()
+        kf.update(np.array([0.0]))
+    np.testing.assert_allclose(kf.K, steady_kalman_gain(TRUE, TRUE.Q, TRUE.R), rtol=1e-9)
+    np.testing.assert_allclose(steady_predictor_gain(TRUE, TRUE.Q, TRUE.R), TRUE.A @ kf.K, rtol=1e-9)

@@ -1,9 +1,14 @@
 """Residual diagnostics against hand-computed values and known processes."""
 
+import dataclasses
+import math
+
 import numpy as np
 import pytest
+from synthetic import linear_closed_loop
 
-from tcu_lib.study.diagnostics import autocorrelation, ljung_box, rmse, rmse_by_step
+from tcu_lib.models.linear import LinearModel
+from tcu_lib.study.diagnostics import autocorrelation, filter_whiteness, ljung_box, rmse, rmse_by_step
 
 
 def test_autocorrelation_hand_computed():
@@ -57,3 +62,32 @@ def test_errors():
         autocorrelation([1.0] * 10, 2)
     with pytest.raises(ValueError, match="no finite pairs"):
         rmse([np.nan], [1.0])
+
+
+def test_pooled_autocorrelation_pairs_within_segments_only():
+    """[1, 2] and [3, 4]: pooled mean 2.5, deviations [-1.5, -0.5], [0.5, 1.5], sum of squares 5; lag 1 pairs
+    (-0.5)(-1.5) + (1.5)(0.5) = 1.5 -> 0.3 (the concatenation would add the pair across the join, 0.5 x -0.5,
+    and give 0.25); lag 2 has no pair within a segment."""
+    np.testing.assert_allclose(autocorrelation([np.array([1.0, 2.0]), np.array([3.0, 4.0])], 2),
+                               [1.0, 0.3, 0.0], atol=1e-15)
+    Q, _ = ljung_box([np.array([1.0, 2.0]), np.array([3.0, 4.0])], 1)
+    assert Q == pytest.approx(4 * 6 * 0.3**2 / 3)  # n (n + 2) rho_1^2 / (n - 1), n = 4 samples in all
+    with pytest.raises(ValueError, match="need finite 1-D sequences"):
+        autocorrelation([np.array([1.0, np.nan]), np.array([3.0, 4.0])], 1)
+
+
+def test_filter_whiteness_of_the_true_model_and_of_a_wrong_one():
+    """On data from eq. (4) itself (tests/synthetic.py), the true model's normalized innovations have unit
+    standard deviation (2000 samples: SE 1.6 %, so 6 % is ~4 SE) and pass Ljung-Box, as a whole and in the
+    settled holds; a filter with R 100x too large over-predicts its errors (std far below 1)."""
+    true = LinearModel(a=0.4, b_h=0.8, b_c=-2.0, Q=np.diag([1e-2, 4e-3]), R=1e-2)
+    df = linear_closed_loop(true, 2000, np.random.default_rng(3))
+    df["r"] = np.repeat(np.arange(20.0), 100)  # the closed loop's reference changes every 100 steps
+    w = filter_whiteness(true, df, burn_in=10, n_lags=20, settle_s=60.0)
+    assert w["holds"] == 20 and w["std whole"] == pytest.approx(1.0, abs=0.06)
+    assert w["Ljung-Box p whole"] > 0.01 and w["Ljung-Box p holds"] > 0.01
+    assert w["rho holds"][0] == 1.0 and len(w["rho holds"]) == 11
+    wrong = filter_whiteness(dataclasses.replace(true, R=1.0), df, burn_in=10, n_lags=20, settle_s=60.0)
+    assert wrong["std whole"] < 0.5
+    none = filter_whiteness(true, df.assign(r=np.arange(2000.0)), burn_in=10, n_lags=20)  # never constant
+    assert none["holds"] == 0 and math.isnan(none["std holds"]) and none["rho holds"] is None

@@ -14,16 +14,16 @@ import re
 import numpy as np
 import pandas as pd
 import pytest
-from synthetic import reference_script
+from synthetic import reference_models, reference_script
 
 from tcu_lib import paths, settings
 from tcu_lib.control import MPC
 from tcu_lib.events import Fallback
 from tcu_lib.loop.references import Steps
-from tcu_lib.models.linear import LinearModel
-from tcu_lib.models.nnarx import NNARX
 from tcu_lib.study import experiments, metrics, report
 from tcu_lib.study.report import README_BEGIN, README_END
+
+MLE, ALS = experiments.LINEAR_MLE, experiments.LINEAR_ALS
 
 REFERENCE = paths.ROOT / "tests" / "reference"
 
@@ -85,26 +85,25 @@ def logs() -> dict[str, pd.DataFrame]:
         "PI": _log(2.0, 0.1, 0.0, events={700: (Fallback.NONE, "pi:saturated")}),
         # e = +-1 K: tracking 1; energy 50 * (0.02 + 0.04) = 3; total 4; one solve above half the budget
         # (3.5 s > 1.5 s), one fallback and one overrun event
-        "Linear MPC": _log(np.array([1.0, -1.0]), 0.02, 0.04, solve_times={1200: 3.5},
+        MLE: _log(np.array([1.0, -1.0]), 0.02, 0.04, solve_times={1200: 3.5},
                            events={900: (Fallback.SAFE_INPUT, "fallback: safe input (0.0, 0.0)"),
                                    1200: (Fallback.BUDGET_OVERRUN,
                                           "budget_overrun: 3.500 s > 3.0 s, previous input kept")}),
         # e = 0: tracking 0; energy 50 * 0.2 = 10; total 10; slowest solve exactly half the budget: not "near"
         "NN-MPC": _log(0.0, 0.1, 0.1, solve_times={1800: 1.5}),
-        # a controller the paper does not have: e = 3 K, tracking 9, energy 0
-        "Other": _log(3.0, 0.0, 0.0),
+        # the controller the paper does not have: e = 3 K, tracking 9, energy 0
+        ALS: _log(3.0, 0.0, 0.0),
     }
 
 
-HAND = {"PI": (4.0, 5.0, 9.0), "Linear MPC": (1.0, 3.0, 4.0), "NN-MPC": (0.0, 10.0, 10.0),
-        "Other": (9.0, 0.0, 9.0)}
+HAND = {"PI": (4.0, 5.0, 9.0), MLE: (1.0, 3.0, 4.0), "NN-MPC": (0.0, 10.0, 10.0), ALS: (9.0, 0.0, 9.0)}
 
 
 def test_results_table_by_hand_and_against_metrics(logs):
     table = experiments.results_table(logs)
     assert list(table.columns) == ["controller", "tracking", "energy", "total", "paper_tracking",
                                    "paper_energy", "paper_total", "fallbacks", "budget_overruns",
-                                   "near_budget"]
+                                   "near_budget", "alarms"]
     assert table.controller.tolist() == list(logs)
     for row in table.itertuples():
         c = metrics.costs(logs[row.controller])
@@ -122,6 +121,14 @@ def test_results_table_by_hand_and_against_metrics(logs):
     assert by.budget_overruns.tolist() == [0, 1, 0, 0]
     # near_budget: any solve > 0.5 x 3 s; 3.5 s is, exactly 1.5 s is not, no solve times is not
     assert by.near_budget.tolist() == [False, True, False, False]
+    assert by.alarms.tolist() == [0, 0, 0, 0]  # no monitor, no alarm column
+
+
+def test_alarm_rows_counts_seconds_with_an_active_alarm(logs):
+    log = logs["PI"].assign(alarm="")
+    log.loc[[5, 6, 900], "alarm"] = ["gap", "feed_rate,gap", "model"]
+    assert experiments.alarm_rows(log) == 3 and experiments.alarm_rows(logs["PI"]) == 0
+    assert experiments.results_table({"PI": log}).alarms.tolist() == [3]
 
 
 def test_results_table_passes_lambda_and_window(logs):
@@ -138,8 +145,41 @@ def test_to_markdown_two_decimals(logs):
         "| controller | tracking | energy | total | paper tracking | paper energy | paper total |\n"
         "|---|---|---|---|---|---|---|\n"
         "| PI | 4.00 | 5.00 | 9.00 | 5.30 | 4.48 | 9.78 |\n"
-        "| Linear MPC | 1.00 | 3.00 | 4.00 | 5.66 | 3.93 | 9.59 |\n"
+        "| Linear MPC, MLE noise model | 1.00 | 3.00 | 4.00 | 5.66 | 3.93 | 9.59 |\n"
+        "| Linear MPC, ALS noise model | 9.00 | 0.00 | 9.00 | – | – | – |\n"
         "| NN-MPC | 0.00 | 10.00 | 10.00 | 5.97 | 2.80 | 8.77 |\n")
+
+
+def test_ordering_verdict_over_the_papers_rows_and_the_rank_of_the_others(logs):
+    """The paper's claim is judged on its own three rows (tracking NN-MPC 0 < MLE 1 < PI 4: not PI, does not
+    hold; energy MLE 3 < PI 5 < NN 10: not NN-MPC; total MLE 4 < PI 9 < NN 10); the ALS row (9, 0, 9) is
+    ranked among all four: 4th in tracking, 1st in energy, 2nd in total (PI's 9 is not lower)."""
+    table = experiments.results_table({k: logs[k] for k in experiments.CONTROLLERS})
+    assert report.ordering_verdict(table) == (
+        "Lowest tracking of the paper's rows: NN-MPC (paper: PI; does not hold). "
+        f"Lowest energy of the paper's rows: {MLE} (paper: NN-MPC; does not hold). "
+        f"Lowest total of the paper's rows: {MLE} (paper: NN-MPC; does not hold). "
+        f"{ALS} ranks 4 of 4 in tracking, 1 of 4 in energy, 2 of 4 in total.")
+
+
+def test_readme_block_holds_every_table(logs):
+    table = experiments.results_table({k: logs[k] for k in experiments.CONTROLLERS})
+    study = pd.DataFrame([{"seed": s, "controller": c, "tracking": 1.0 + s, "energy": 2.0, "total": 3.0 + s}
+                          for s in (0, 1) for c in experiments.CONTROLLERS])
+    delays = pd.DataFrame({"delay_s": [0, 1], "tracking": [1.0, 2.0], "energy": [3.0, 3.0],
+                           "total": [4.0, 5.0]})
+    hold = pd.DataFrame({"controller": ["PI"], "energy": [2.0], "heat": [2.0], "cool": [0.0], "need": [1.0],
+                         "ratio": [2.0]})
+    block = report.readme_block(table, experiments.paired_summary(study), delays, seed=7, window=(10, 56),
+                                hold=hold, hold_T=55.0, hold_min=20.0)
+    assert report.to_markdown(table) in block and report.ordering_verdict(table) in block
+    assert "Over 2 plant seeds" in block and "| 1 | 2.00 | 3.00 | 5.00 |" in block
+    assert block.endswith("Holding 55 degC for 20 minutes (energy of eq. 14 against the plant's steady need, "
+                          "seed 7):\n\n| controller | energy | heating | cooling | plant's need | "
+                          "energy / need |\n|---|---|---|---|---|---|\n"
+                          "| PI | 2.00 | 2.00 | 0.00 | 1.00 | 2.00 |\n")
+    assert "Holding" not in report.readme_block(table, experiments.paired_summary(study), delays, seed=7,
+                                                window=(10, 56))
 
 
 def test_to_latex_booktabs_and_bold_minimum(logs):
@@ -152,13 +192,14 @@ def test_to_latex_booktabs_and_bold_minimum(logs):
     rows = {ln.split(" & ")[0]: ln.removesuffix(r" \\").split(" & ")[1:]
             for ln in lines if ln.split(" & ")[0] in experiments.CONTROLLERS}
     assert set(rows) == set(experiments.CONTROLLERS)
-    cell = re.compile(r"^\$(\\mathbf\{)?-?\d+\.\d\d\}?\$$")  # two decimals, in math mode, maybe bold
+    cell = re.compile(r"^\$(\\mathbf\{)?-?\d+\.\d\d\}?\$$|^--$")  # two decimals in math mode, or a dash
     for cells in rows.values():
         assert len(cells) == 6 and all(cell.match(c) for c in cells), cells
         assert not any("mathbf" in c for c in cells[3:])  # the paper's columns are never bold
-    # lowest of each of our columns: tracking NN-MPC (0), energy Linear MPC (3), total Linear MPC (4)
+    # lowest of each of our columns: tracking NN-MPC (0), energy ALS (0), total MLE (4)
     bold = {(name, j) for name, cells in rows.items() for j, c in enumerate(cells) if "mathbf" in c}
-    assert bold == {("NN-MPC", 0), ("Linear MPC", 1), ("Linear MPC", 2)}
+    assert bold == {("NN-MPC", 0), (ALS, 1), (MLE, 2)}
+    assert rows[ALS][3:] == ["--", "--", "--"]  # no paper value: a dash
     assert rows["NN-MPC"][0] == r"$\mathbf{0.00}$" and rows["PI"][2] == "$9.00$"
     assert rows["PI"][3:] == ["$5.30$", "$4.48$", "$9.78$"]
 
@@ -282,13 +323,13 @@ WALL_TIME_COLUMNS = ["solve_time", "ipopt_time"]
 
 
 @pytest.fixture(scope="module")
-def ref_models() -> tuple[LinearModel, NNARX]:
-    return LinearModel.load(REFERENCE / "linear.json"), NNARX.load(REFERENCE / "nnarx.json")
+def ref_models() -> dict:
+    return reference_models()
 
 
 def _fresh(ref_models, name):
     mr = _script()
-    return experiments.make_controllers(*ref_models, Kp=mr.KP, Ki=mr.KI)[name]
+    return experiments.make_controllers(**ref_models, Kp=mr.KP, Ki=mr.KI)[name]
 
 
 def _without_wall_times(log: pd.DataFrame) -> pd.DataFrame:
@@ -335,7 +376,7 @@ def test_seed_and_delay_studies_use_the_given_lambda_and_horizon(ref_models):
     # The side studies must run the same MPC as the table: with lam = 20 and horizon = 20 the delay study's
     # row at the table's delay equals the NN-MPC costs of a direct run with those settings (exactly: the
     # same deterministic solves), and so does the seed study's row for that seed.
-    linear, nnarx = ref_models
+    linear, nnarx = ref_models["linear"], ref_models["nnarx"]
     lam, horizon, window = 20.0, 20, {"t0_min": 1.0, "t_end_min": 5.0}
     direct = experiments.run(MPC(nnarx, horizon=horizon, lam=lam), SHORT, seed=11)
     expected = metrics.costs(direct, lam=lam, **window)

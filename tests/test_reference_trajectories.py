@@ -46,11 +46,9 @@ from fractions import Fraction
 import numpy as np
 import pandas as pd
 import pytest
-from synthetic import reference_script
+from synthetic import reference_models, reference_script
 
 from tcu_lib import io, paths
-from tcu_lib.models.linear import LinearModel
-from tcu_lib.models.nnarx import NNARX
 from tcu_lib.study import experiments
 
 FOLDER = paths.ROOT / "tests" / "reference"
@@ -113,17 +111,17 @@ def _differs(bad: tuple[float, float]) -> str:
 
 # ------------------------------------------------------------------------------------------------ fixtures
 @pytest.fixture(scope="module")
-def models() -> tuple[LinearModel, NNARX]:
-    for f in ("linear.json", "nnarx.json"):
+def models() -> dict:
+    for f in ("linear.json", "linear_deployed.json", "nnarx.json"):
         assert io.sha256_file(FOLDER / f) == META["sha256"][f], (
             f"tests/reference/{f} differs from the file the references were made with (reference.json): "
             f"{REGENERATE}")
-    return LinearModel.load(FOLDER / "linear.json"), NNARX.load(FOLDER / "nnarx.json")
+    return reference_models()
 
 
 @pytest.fixture(scope="module")
 def reruns(models) -> dict[str, pd.DataFrame]:
-    return mr.run_references(*models)
+    return mr.run_references(**models)
 
 
 # ------------------------------------------------------------------------------------- the stored files
@@ -242,13 +240,13 @@ def test_check_pi_is_exact():
 
 
 def test_check_digital_difference_without_analog_cause_fails():
-    ref = read_reference("Linear MPC")
+    ref = read_reference(experiments.LINEAR_MLE)
     new = ref.copy()
     k = int(np.argmax((ref.ud_heat.to_numpy() == 1) & (ref.t.to_numpy() > 30)))  # a pulse after 30 s
     new.loc[k, "ud_heat"] = 0  # a lost heater pulse with unchanged analog input
-    with pytest.raises(AssertionError, match=rf"Linear MPC vs .*: column ud_heat differs first at t = {k} s: "
-                       r"the re-run's ud_heat is not eq\. \(1\)"):
-        check_against_reference("Linear MPC", ref, new)
+    with pytest.raises(AssertionError, match=rf"Linear MPC, MLE noise model vs .*: column ud_heat differs "
+                       rf"first at t = {k} s: the re-run's ud_heat is not eq\. \(1\)"):
+        check_against_reference(experiments.LINEAR_MLE, ref, new)
 
 
 def test_check_accepts_a_round_off_flip_at_a_threshold():
@@ -276,7 +274,8 @@ def test_check_detects_a_changed_controller(models):
     # a real change, not a synthetic one: the linear MPC with an energy weight of 51 instead of 50 (eq. 14).
     # (While only the heater acts, the terminal equality fixes its total energy, so lambda barely matters
     # there: the first ticks agree within the tolerance, and the difference appears later.)
-    controller = experiments.make_controllers(*models, Kp=mr.KP, Ki=mr.KI, lam=51.0)["Linear MPC"]
+    name = experiments.LINEAR_MLE
+    controller = experiments.make_controllers(**models, Kp=mr.KP, Ki=mr.KI, lam=51.0)[name]
     log = experiments.run(controller, mr.PROFILE, mr.PLANT_SEED, delay=mr.DELAY_S, budget_s=mr.BUDGET_S)
-    with pytest.raises(AssertionError, match=r"Linear MPC vs .*: column u_\w+ differs first at t = \d+ s"):
-        check_against_reference("Linear MPC", read_reference("Linear MPC"), mr.reference_frame(log))
+    with pytest.raises(AssertionError, match=rf"{name} vs .*: column u_\w+ differs first at t = \d+ s"):
+        check_against_reference(name, read_reference(name), mr.reference_frame(log))

@@ -24,6 +24,7 @@ import pandas as pd
 import papermill as pm
 import pytest
 from papermill.exceptions import PapermillExecutionError
+from synthetic import reference_models
 
 from tcu_lib import io, paths, settings
 from tcu_lib.control import MPC, SAFE_INPUT
@@ -36,7 +37,7 @@ from tcu_lib.loop.simulate import run_closed_loop
 from tcu_lib.models.linear import LinearModel
 from tcu_lib.models.nnarx import NNARX
 from tcu_lib.plant import WATER, TCUPlant
-from tcu_lib.study import experiments
+from tcu_lib.study import experiments, robustness
 
 REFERENCE = paths.ROOT / "tests" / "reference"
 #: PI gains of data collection (notebook 01) [1/K], [1/(K step)].
@@ -46,14 +47,14 @@ SEED = 0
 
 
 @pytest.fixture(scope="module")
-def models() -> tuple[LinearModel, NNARX]:
+def models() -> dict:
     """The small dedicated models of the reference trajectories (tests/reference/make_reference.py)."""
-    return LinearModel.load(REFERENCE / "linear.json"), NNARX.load(REFERENCE / "nnarx.json")
+    return reference_models()
 
 
 def fresh_controller(models, name: str):
     """A new controller of Table 1 (no state carried over from another run)."""
-    return experiments.make_controllers(*models, **GAINS)[name]
+    return experiments.make_controllers(**models, **GAINS)[name]
 
 
 # ============================================================================================ fault matrix
@@ -113,12 +114,17 @@ def handled_events(kind: str, name: str) -> str | None:
     return {
         "sensor_dropout": "nonfinite_measurement" if mpc else "pi:nonfinite_measurement",
         "solver_timeout": r"budget_overrun: injected solver timeout \(fault\), previous input kept",
-        "solver_failure": r"controller_error: RuntimeError: injected solver failure \(fault\); "
-                          r"previous input kept",
+        # the PI has no solver: its call fails and the loop keeps the input; the MPC's solve fails inside its
+        # step, and its own fallback runs (the last plan, then the safe input)
+        "solver_failure": (r"mpc_error: RuntimeError: injected solver failure \(fault\); fallback: (?:input "
+                           r"\d+ of the last successful plan|safe input)") if mpc else
+                          (r"controller_error: RuntimeError: injected solver failure \(fault\); previous "
+                           r"input kept"),
         # the PI saturates; the NN-MPC clips r into its training range; the linear model (eq. 4, no losses)
         # has every temperature as a steady state, so 150 degC looks reachable and the terminal constraint
         # relaxes (the step is far beyond the horizon)
-        "reference_unreachable": {"PI": "pi:saturated", "Linear MPC": "terminal_relaxed",
+        "reference_unreachable": {"PI": "pi:saturated", experiments.LINEAR_MLE: "terminal_relaxed",
+                                  experiments.LINEAR_ALS: "terminal_relaxed",
                                   "NN-MPC": "reference_out_of_range"}[name],
     }.get(kind)
 
@@ -126,7 +132,8 @@ def handled_events(kind: str, name: str) -> str | None:
 MATRIX = [(k, c) for k in KINDS for c in experiments.CONTROLLERS]
 
 
-@pytest.mark.parametrize(("kind", "name"), MATRIX, ids=[f"{k}-{c.replace(' ', '_')}" for k, c in MATRIX])
+@pytest.mark.parametrize(("kind", "name"), MATRIX,
+                         ids=[f"{k}-{c.replace(' ', '_').replace(',', '')}" for k, c in MATRIX])
 def test_fault_matrix(models, kind, name):
     sc = UNREACHABLE if kind == "reference_unreachable" else DEFAULT
     fault = Fault(kind, *sc.fault_s)  # the kind's default magnitude (150 degC for the reference)
@@ -177,7 +184,7 @@ def test_fault_matrix(models, kind, name):
     # what the fault does, as documented in tcu_lib.faults
     if kind == "sensor_dropout":
         assert log.T_feed[during].isna().all() and log.T_feed[~during].notna().all()
-    if kind in ("solver_timeout", "solver_failure"):
+    if kind == "solver_timeout" or (kind == "solver_failure" and name == "PI"):
         # the previous input is kept for the whole fault
         held = log.loc[during, ["u_heat", "u_cool"]].to_numpy()
         np.testing.assert_array_equal(held, np.tile(log.loc[start - 1, ["u_heat", "u_cool"]], (len(held), 1)))
@@ -200,11 +207,11 @@ def test_fault_matrix(models, kind, name):
 
 
 def test_injected_failure_ticks_do_not_log_the_previous_calls_info(models):
-    # on an injected solver_failure tick the controller is not called: the loop must not log the info and
-    # event of its previous call (a stale success = 1, or 'nonfinite_measurement' while the sensor reads)
+    # on an injected solver_failure tick the MPC's solve does not run: the loop must not log the info and
+    # event of an earlier call (a stale success = 1, or 'nonfinite_measurement' while the sensor reads)
     faults = [Fault("sensor_dropout", 120, 200), Fault("solver_failure", 150, 300)]
-    log = experiments.run(fresh_controller(models, "Linear MPC"), Steps((0.0,), (50.0,), 360.0), SEED,
-                          faults=faults)
+    log = experiments.run(fresh_controller(models, experiments.LINEAR_MLE), Steps((0.0,), (50.0,), 360.0),
+                          SEED, faults=faults)
     failed = (log.t >= 150) & (log.t < 300) & (log.t % 6 == 0)
     assert not (log.success[failed] == 1.0).any(), "a tick whose solve never ran is logged as a success"
     back = failed & log.T_feed.notna()  # the sensor reads again from 200 s on
@@ -282,7 +289,7 @@ def test_nan_in_the_reference_sequence(models, name):
 @pytest.mark.parametrize("r", [math.inf, -math.inf, math.nan])
 @pytest.mark.parametrize("which", ["linear", "nnarx"])
 def test_mpc_step_with_a_nonfinite_reference(models, which, r):
-    mpc = MPC(models[0] if which == "linear" else models[1])
+    mpc = MPC(models["linear"] if which == "linear" else models["nnarx"])
     u = mpc.step(mpc.make_estimator().step(50.0, np.zeros(2)), r)
     # first tick: no plan to fall back on, so the safe input (heater and valve off)
     assert u == SAFE_INPUT
@@ -291,7 +298,7 @@ def test_mpc_step_with_a_nonfinite_reference(models, which, r):
 
 
 def test_mpc_step_with_a_reference_out_of_range(models):
-    linear, nnarx = models
+    linear, nnarx = models["linear"], models["nnarx"]
     mpc = MPC(linear, r_range=(30.0, 80.0))
     u = mpc.step(mpc.make_estimator().step(50.0, np.zeros(2)), -50.0)
     assert mpc.event.startswith("reference_out_of_range: r = -50 outside [30, 80], clipped to 30")
@@ -326,7 +333,7 @@ def test_steps_with_a_nonfinite_time():
 ])
 def test_mpc_rejects_bad_settings(models, kwargs, match):
     with pytest.raises(ValueError, match=match):
-        MPC(models[0], **kwargs)
+        MPC(models["linear"], **kwargs)
 
 
 @pytest.mark.parametrize(("kwargs", "match"), [
@@ -453,10 +460,9 @@ def test_identification_logs_carry_no_fallback_column(pi_logs):
 def test_the_fault_study_builds_only_the_controllers_it_runs(models):
     """fault_study takes one factory per controller and calls it once per run it makes (baseline and fault
     run): no controller is built for nothing."""
-    from tcu_lib.study import robustness
 
     built: dict[str, int] = {}
-    factories = experiments.controller_factories(*models, **GAINS)
+    factories = experiments.controller_factories(**models, **GAINS)
 
     def counted(name):
         def make():
@@ -483,3 +489,32 @@ def test_pi_does_not_wind_up_while_its_output_is_discarded():
     e = (log.r - log.T_feed).to_numpy()
     np.testing.assert_array_equal(log.pi_integral.iloc[60:301], before + e[60:301])
     assert (log.fallback.iloc[60:300] == int(Fallback.BUDGET_OVERRUN)).all() and log.fallback.iloc[300] == 0
+
+
+def test_detection_is_the_first_alarm_or_fallback_from_the_start():
+    log = pd.DataFrame({"t": np.arange(10.0), "fallback": [0, 1, 0, 0, 0, 0, 0, int(Fallback.PLAN), 0, 0],
+                        "alarm": ["", "", "", "", "gap", "gap", "", "", "", ""]})
+    assert robustness.detection(log, 0.0) == (1.0, "LOST_MEASUREMENT")  # a fallback before any alarm
+    assert robustness.detection(log, 2.0) == (2.0, "gap")  # t = 4 s, 2 s after the start
+    assert robustness.detection(log, 6.0) == (1.0, "PLAN")
+    assert robustness.detection(log.drop(columns="alarm"), 2.0) == (5.0, "PLAN")  # a run without a monitor
+    delay, by = robustness.detection(log, 8.0)
+    assert math.isnan(delay) and by == ""
+
+
+def test_the_fault_study_reports_detection_and_deviation(models):
+    """With the monitor: the spike is noticed at its first second by the rate check, no run without a fault
+    raises an alarm, and a half-power heater is not noticed (eq. (4)'s innovations on the step up stay
+    within the CUSUM limit: a documented limit of the model check)."""
+    factories = {"PI": experiments.controller_factories(**models, **GAINS)["PI"]}
+    table = robustness.fault_study(factories, kinds=("sensor_spike", "heater_degraded"), seed=SEED,
+                                   monitor=experiments.make_monitor(models["deployed"]))
+    by = table.set_index("fault")
+    spike, heater = by.loc["sensor_spike"], by.loc["heater_degraded"]
+    assert spike.detected_after_s == 0.0 and "feed_rate" in spike.detected_by
+    assert math.isnan(heater.detected_after_s) and heater.detected_by == ""
+    assert (table.nofault_alarms == 0).all()
+    # the same scenario (6 K step up) without a fault: the same baseline deviation; the degraded heater
+    # reaches the step more slowly, so it deviates more
+    assert spike.max_deviation_nofault_K == heater.max_deviation_nofault_K
+    assert heater.max_deviation_K >= heater.max_deviation_nofault_K

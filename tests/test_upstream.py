@@ -23,6 +23,8 @@ def study(tmp_path):
     models = tmp_path / "models"
     LinearModel(a=0.4, b_h=0.7, b_c=-2.0, Q=np.diag([1e-3, 1e-3]), R=0.01).save(
         models / "linear.json", data_files=data.files("train"))
+    LinearModel(a=0.4, b_h=0.7, b_c=-2.0, Q=np.diag([1e-4, 1e-12]), R=0.002).save(
+        models / "linear_deployed.json", data_files=data.files("train"))
     nn = NNARX(N=2, hidden=3, seed=0).fit_scaling([resample(d, 6) for d in data.train.values()])
     nn.save(models / "nnarx.json", data_files=data.files("train") + data.files("validation"))
     return data, models
@@ -30,7 +32,8 @@ def study(tmp_path):
 
 def test_models_fitted_on_the_current_data_load(study):
     data, models = study
-    assert isinstance(upstream.load_linear(models, data), LinearModel)
+    assert upstream.load_linear(models, data).R == 0.01
+    assert upstream.load_linear(models, data, deployed=True).R == 0.002  # the other file
     assert isinstance(upstream.load_nnarx(models, data), NNARX)
 
 
@@ -39,6 +42,8 @@ def test_models_of_an_older_data_set_are_refused(study, tmp_path):
     newer = collect(tmp_path / "data", seed=2)  # notebook 01 ran again with another seed
     with pytest.raises(ValueError, match="fitted on other data .* re-run notebook 02_linear_model_mle"):
         upstream.load_linear(models, newer)
+    with pytest.raises(ValueError, match="linear_deployed.json was fitted on other data .* notebook 02"):
+        upstream.load_linear(models, newer, deployed=True)
     with pytest.raises(ValueError, match="re-run notebook 03_nnarx_training"):
         upstream.load_nnarx(models, newer)
 
@@ -46,6 +51,8 @@ def test_models_of_an_older_data_set_are_refused(study, tmp_path):
 def test_missing_model_says_which_notebook_to_run(tmp_path):
     with pytest.raises(FileNotFoundError, match="linear.json not found: run notebook 02_linear_model_mle"):
         upstream.load_linear(tmp_path)
+    with pytest.raises(FileNotFoundError, match="linear_deployed.json not found: run notebook 02_linear"):
+        upstream.load_linear(tmp_path, deployed=True)
     with pytest.raises(FileNotFoundError, match="run notebook 03_nnarx_training first"):
         upstream.load_nnarx(tmp_path)
 

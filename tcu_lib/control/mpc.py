@@ -109,6 +109,7 @@ from typing import Any
 import casadi as ca
 import numpy as np
 
+from .. import settings
 from ..checks import positive
 from ..events import Fallback, is_programming_error, resolve_strict
 from ..models.linear import LinearModel
@@ -126,8 +127,9 @@ from .starts import toward_target
 RHO = 1.0e4
 #: Analog inputs closer than this to 0 or 1 are snapped to the bound before they reach the modulator.
 INPUT_SNAP = 1e-7
-#: Input applied when no better fallback exists: heater and cooling valve off.
-SAFE_INPUT = (0.0, 0.0)
+#: Input applied when no better fallback exists: heater and cooling valve off (:data:`tcu_lib.settings.
+#: SAFE_INPUT`).
+SAFE_INPUT = settings.SAFE_INPUT
 
 
 def snap_inputs(u) -> np.ndarray:
@@ -298,6 +300,9 @@ class MPC:
         self._plan: MPCSolution | None = None  # last successful plan of step(): source of the fallback
         self._plan_age = 0
         self.last: MPCSolution | None = None
+        #: Set by the simulator during an injected ``solver_failure`` (:mod:`tcu_lib.loop.faults`): the solve
+        #: raises as a crashing solver would, and :meth:`step`'s own failure handling runs.
+        self.solver_fault = False
         self.event = ""
         self.fallback = Fallback.NONE
         self.info: dict[str, float] = {}
@@ -550,6 +555,8 @@ class MPC:
                                   f"y_eq = {eq.y:.2f} (closest steady output {eq.gap:.2f} K away)")
                 info.update(r_used=r, y_eq=eq.y, u_eq_heat=float(eq.u[0]), u_eq_cool=float(eq.u[1]),
                             reachable=float(eq.reachable))
+                if self.solver_fault:
+                    raise RuntimeError("injected solver failure (fault)")
                 sol = self.solve(x, r, x_eq=eq)
                 if sol.success:
                     u = sol.u0

@@ -14,7 +14,9 @@ Kinds (``value`` is the magnitude where one applies; the default in brackets):
 ``heater_degraded``        the heater delivers ``value`` of its rated power [0.5]
 ``valve_stuck_closed``     the cooling valve stays closed whatever the command
 ``solver_timeout``         every controller call is treated as exceeding the real-time budget
-``solver_failure``         every controller call fails as if the solver had raised
+``solver_failure``         every solve raises: the MPC's own fallback runs (its last plan, then the safe
+                           input); the PI, which has no solver, fails the call and the loop keeps its
+                           previous input
 ``reference_unreachable``  the reference jumps to ``value`` degC [150], beyond what the unit can hold
 =========================  ===========================================================================
 

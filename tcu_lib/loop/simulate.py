@@ -41,9 +41,10 @@ from tqdm.auto import tqdm
 
 from ..events import Fallback, is_programming_error, resolve_strict
 from ..protocols import Controller, Estimator, Plant
-from ..settings import BUDGET_S
+from ..settings import BUDGET_S, SAFE_INPUT
 from .faults import Fault, FaultInjector
 from .modulation import BOUND_TOL, DeltaModulator
+from .monitor import PlausibilityMonitor
 
 #: Delay settings: no delay, the measured tick time rounded up to the next 1 s modulator tick, or an int [s].
 DELAY_MODES = ("none", "measured")
@@ -74,7 +75,8 @@ def run_closed_loop(plant: Plant, controller: Controller,
                     estimator: Estimator | None = None, delay: str | int = "none",
                     budget_s: float | None = BUDGET_S, u_init: tuple[float, float] = (0.0, 0.0),
                     modulator: DeltaModulator | None = None, progress: bool = False,
-                    faults: Sequence[Fault] = (), strict: bool | None = None) -> pd.DataFrame:
+                    faults: Sequence[Fault] = (), monitor: PlausibilityMonitor | None = None,
+                    strict: bool | None = None) -> pd.DataFrame:
     """Run ``controller`` on ``plant`` for ``duration_s`` seconds and log every second.
 
     Parameters
@@ -104,6 +106,11 @@ def run_closed_loop(plant: Plant, controller: Controller,
         Show a tqdm progress bar.
     faults : sequence of tcu_lib.loop.faults.Fault
         Faults to inject (sensor, actuator, disturbance, solver, reference); see :mod:`tcu_lib.loop.faults`.
+    monitor : tcu_lib.loop.monitor.PlausibilityMonitor, optional
+        Checks the readings every second before the controller sees them (reset at the start of the run).
+        While it finds the feed sensor implausible the controller reads its substitute; with no plausible
+        sensor the controller is skipped and the safe input (0, 0) applied (the estimator coasts on its
+        prediction). Adds the ``alarm`` column (the active alarms, comma-separated).
     strict : bool, optional
         Let programming errors of the estimator or controller propagate (default: ``TCU_STRICT``).
 
@@ -112,7 +119,8 @@ def run_closed_loop(plant: Plant, controller: Controller,
     pandas.DataFrame
         One row per second: ``t, r, T_feed, T_return, u_heat, u_cool, ud_heat, ud_cool``, the plant's hidden
         truths (``plant.truth``), the estimator's and controller's ``info`` entries (NaN between ticks), the
-        ``fallback`` code (:class:`tcu_lib.events.Fallback`, 0 between ticks) and ``event``.
+        ``fallback`` code (:class:`tcu_lib.events.Fallback`, 0 between ticks), ``alarm`` (with a monitor)
+        and ``event``.
     """
     if not (isinstance(duration_s, int | np.integer) and duration_s > 0):
         raise ValueError(f"run_closed_loop: duration_s must be a positive integer, got {duration_s!r}")
@@ -137,6 +145,8 @@ def run_closed_loop(plant: Plant, controller: Controller,
     estimator = controller.make_estimator() if estimator is None else estimator
     modulator = modulator or DeltaModulator(("heat", "cool"))
     injector = FaultInjector(faults)
+    if monitor is not None:
+        monitor.reset()
 
     u = _validate_input(u_init)  # input acting now
     u_prev = u  # input kept at the last controller tick
@@ -151,11 +161,28 @@ def run_closed_loop(plant: Plant, controller: Controller,
         r = injector.reference(t, float(r_of_t(t)))
         y_feed, y_ret = injector.measurement(t, y_plant)  # what the sensors read at t
         info: dict = {}
+        y_ctrl, safe, alarm = y_feed, False, ""
+        if monitor is not None:
+            # ---- plausibility: what the controller may read (u: the input of the past second) ----------
+            checked = monitor.step(t, y_feed, y_ret, u)
+            events += checked.events
+            y_ctrl, safe, alarm = checked.y, checked.safe, ",".join(checked.alarms)
+            if checked.substituted or safe:
+                flags |= Fallback.IMPLAUSIBLE_MEASUREMENT
         if k % period == 0:
             # ---- controller tick: x = estimator.step(y, u_prev); u_new = controller.step(x, r) ------------
             keep = pending[-1][1] if pending else u  # the input that would act without this tick
             injected = injector.solver_outcome(t)
-            if injected == "failure":  # the controller side does not run: nothing of it to log
+            if injected == "failure" and hasattr(controller, "solver_fault"):
+                # a controller with a solver (the MPC) fails inside its own step: its fallback runs
+                setattr(controller, "solver_fault", True)  # noqa: B010 - an optional hook of the MPC
+                injected = "inside"
+            if safe:  # no plausible sensor: the estimator coasts, the controller is skipped
+                estimator.step(math.nan, np.array(u_prev))
+                u_new, solve_time, injected = SAFE_INPUT, 0.0, "skipped"
+                events.append("monitor: controller skipped, safe input (0, 0)")
+                flags |= Fallback.SAFE_INPUT
+            elif injected == "failure":  # no solver to fail (the PI): the call fails, nothing of it to log
                 u_new, solve_time = keep, 0.0
                 events.append("controller_error: RuntimeError: injected solver failure (fault); previous "
                               "input kept")
@@ -164,7 +191,7 @@ def run_closed_loop(plant: Plant, controller: Controller,
                 t0 = time.perf_counter()
                 failed, estimated, error, t1 = False, False, "", t0
                 try:
-                    x = estimator.step(y_feed, np.array(u_prev))
+                    x = estimator.step(y_ctrl, np.array(u_prev))
                     estimated, t1 = True, time.perf_counter()
                     u_new = _validate_input(controller.step(x, r))
                 except Exception as exc:  # a controller never crashes the experiment (but see strict)
@@ -194,7 +221,9 @@ def run_closed_loop(plant: Plant, controller: Controller,
                     flags |= controller.fallback
                     if "solve_time" in info:
                         info["solve_time"] = solve_time  # the whole tick, as the budget sees it
-            discarded = injected == "failure" or failed
+            if injected == "inside":
+                setattr(controller, "solver_fault", False)  # noqa: B010
+            discarded = injected in ("failure", "skipped") or failed
             if not discarded and injected == "timeout":
                 events.append("budget_overrun: injected solver timeout (fault), previous input kept")
                 flags |= Fallback.BUDGET_OVERRUN
@@ -219,10 +248,13 @@ def run_closed_loop(plant: Plant, controller: Controller,
         row.update(plant.truth)
         row.update(info)
         row["fallback"] = int(flags)
+        if monitor is not None:
+            row["alarm"] = alarm
         row["event"] = "; ".join(events)
         rows.append(row)
         y_plant = plant.step(int(ud[0]), int(ud[1]))
     df = pd.DataFrame(rows)
     front = ["t", "r", "T_feed", "T_return", "u_heat", "u_cool", "ud_heat", "ud_cool"]
-    rest = [c for c in df.columns if c not in front and c not in ("fallback", "event")]
-    return df[front + rest + ["fallback", "event"]]
+    tail = [c for c in ("fallback", "alarm", "event") if c in df.columns]
+    rest = [c for c in df.columns if c not in front and c not in tail]
+    return df[front + rest + tail]

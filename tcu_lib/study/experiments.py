@@ -20,18 +20,25 @@ import numpy as np
 import pandas as pd
 
 from ..control import MPC
+from ..loop.monitor import LinearPredictor, MonitorLimits, PlausibilityMonitor
 from ..loop.pi import PIController
 from ..loop.references import Steps
 from ..loop.simulate import run_closed_loop
 from ..models.linear import LinearModel
+from ..models.linear.als import VARIANCE_FLOOR, steady_predictor_gain
 from ..models.nnarx import NNARX
 from ..plant import VARIANTS, TCUPlant
-from ..protocols import Controller
+from ..protocols import Controller, Estimator
 from ..settings import BUDGET_S, COST_WINDOW_MIN, HORIZON, LAMBDA, MPC_DELAY_S
 from . import metrics
 
-#: Controllers of Table 1, in the paper's order.
-CONTROLLERS = ("PI", "Linear MPC", "NN-MPC")
+#: The paper's linear MPC: eq. (16), its Kalman filter with the maximum-likelihood noise model (III-B).
+LINEAR_MLE = "Linear MPC, MLE noise model"
+#: The linear MPC as deployed (beyond the paper): the same model, its filter's Q and R from ALS on the
+#: identification data (:func:`tcu_lib.models.linear.als.deployed_noise_model`).
+LINEAR_ALS = "Linear MPC, ALS noise model"
+#: Controllers of Table 1, the paper's three in its order, the deployed linear MPC after its reference row.
+CONTROLLERS = ("PI", LINEAR_MLE, LINEAR_ALS, "NN-MPC")
 
 
 def experiment_profile(quick: bool = False) -> Steps:
@@ -49,32 +56,52 @@ def experiment_profile(quick: bool = False) -> Steps:
 
 
 def controller_factories(linear: LinearModel, nnarx: NNARX, Kp: float, Ki: float, horizon: int = HORIZON,
-                         lam: float = LAMBDA) -> dict[str, Callable[[], Controller]]:
+                         lam: float = LAMBDA, deployed: LinearModel | None = None
+                         ) -> dict[str, Callable[[], Controller]]:
     """One function per controller of the comparison that builds it fresh (the PI of data collection and
-    the MPC with either model); a study builds only the controllers it runs."""
-    return {"PI": lambda: PIController(Kp=Kp, Ki=Ki),
-            "Linear MPC": lambda: MPC(linear, horizon=horizon, lam=lam),
-            "NN-MPC": lambda: MPC(nnarx, horizon=horizon, lam=lam)}
+    the MPC with either model); a study builds only the controllers it runs.
+
+    ``deployed`` is the linear model with the deployed noise model (notebook 02's ``linear_deployed.json``):
+    it adds the row :data:`LINEAR_ALS` (same dynamics as ``linear``, so the two linear MPCs differ only in
+    their Kalman filter). Without it the comparison has the paper's three rows.
+    """
+    out: dict[str, Callable[[], Controller]] = {
+        "PI": lambda: PIController(Kp=Kp, Ki=Ki),
+        LINEAR_MLE: lambda: MPC(linear, horizon=horizon, lam=lam)}
+    if deployed is not None:
+        out[LINEAR_ALS] = lambda: MPC(deployed, horizon=horizon, lam=lam)
+    out["NN-MPC"] = lambda: MPC(nnarx, horizon=horizon, lam=lam)
+    return out
 
 
-def make_controllers(linear: LinearModel, nnarx: NNARX, Kp: float, Ki: float,
-                     horizon: int = HORIZON, lam: float = LAMBDA) -> dict[str, Controller]:
-    """Fresh controllers of the comparison (all three of :func:`controller_factories`, built now)."""
+def make_controllers(linear: LinearModel, nnarx: NNARX, Kp: float, Ki: float, horizon: int = HORIZON,
+                     lam: float = LAMBDA, deployed: LinearModel | None = None) -> dict[str, Controller]:
+    """Fresh controllers of the comparison (all of :func:`controller_factories`, built now)."""
     return {name: make() for name, make in
-            controller_factories(linear, nnarx, Kp, Ki, horizon=horizon, lam=lam).items()}
+            controller_factories(linear, nnarx, Kp, Ki, horizon=horizon, lam=lam, deployed=deployed).items()}
+
+
+def make_monitor(model: LinearModel, limits: MonitorLimits | None = None) -> PlausibilityMonitor:
+    """The plausibility monitor of the study: all checks of :mod:`tcu_lib.loop.monitor`, the model check with
+    eq. (4) of ``model`` (its dynamics and the steady predictor gain of its noise model)."""
+    L = steady_predictor_gain(model, model.Q, max(model.R, VARIANCE_FLOOR))
+    return PlausibilityMonitor(limits, LinearPredictor(model.A, model.B, model.C, L, int(model.dt)))
 
 
 def run(controller: Controller, profile: Steps, seed: int, variant: str = "water",
         delay: int | str | None = None, budget_s: float = BUDGET_S, faults=(),
-        progress: bool = False) -> pd.DataFrame:
-    """One closed-loop experiment on a fresh plant (all fluid at the first reference level)."""
+        progress: bool = False, estimator: Estimator | None = None,
+        monitor: PlausibilityMonitor | None = None) -> pd.DataFrame:
+    """One closed-loop experiment on a fresh plant (all fluid at the first reference level); ``estimator``
+    replaces the controller's own (:meth:`make_estimator`); ``monitor`` checks the readings (it is reset
+    first, so one monitor serves run after run)."""
     if variant not in VARIANTS:
         raise ValueError(f"run: unknown plant variant {variant!r}; expected one of {sorted(VARIANTS)}")
     if delay is None:
         delay = 0 if controller.period_s == 1 else MPC_DELAY_S
     plant = TCUPlant(VARIANTS[variant], seed=seed, T0=profile.levels[0])
     return run_closed_loop(plant, controller, profile, int(profile.duration), delay=delay, budget_s=budget_s,
-                           faults=faults, progress=progress)
+                           faults=faults, progress=progress, estimator=estimator, monitor=monitor)
 
 
 def run_all(controllers: dict, profile: Steps, seed: int, **kwargs) -> dict[str, pd.DataFrame]:
@@ -82,12 +109,18 @@ def run_all(controllers: dict, profile: Steps, seed: int, **kwargs) -> dict[str,
     return {name: run(c, profile, seed, **kwargs) for name, c in controllers.items()}
 
 
+def alarm_rows(log: pd.DataFrame) -> int:
+    """Seconds of a log with an active plausibility alarm (0 for a run without a monitor)."""
+    return int((log["alarm"] != "").sum()) if "alarm" in log else 0
+
+
 def results_table(logs: dict[str, pd.DataFrame], lam: float = LAMBDA, t0_min: float = COST_WINDOW_MIN[0],
                   t_end_min: float = COST_WINDOW_MIN[1], budget_s: float = BUDGET_S) -> pd.DataFrame:
     """Table 1: tracking, energy and total cost per controller, with the paper's numbers beside ours.
 
     Only quantities that do not depend on wall times enter (so the table is byte-reproducible), plus the
-    flag ``near_budget`` that says whether any solve took more than half of the budget.
+    flag ``near_budget`` that says whether any solve took more than half of the budget, and ``alarms``
+    (:func:`alarm_rows`: on a fault-free run any alarm is a false one).
     """
     rows = []
     for name, log in logs.items():
@@ -98,7 +131,8 @@ def results_table(logs: dict[str, pd.DataFrame], lam: float = LAMBDA, t0_min: fl
                      "total": c["total"], "paper_tracking": paper.get("tracking", np.nan),
                      "paper_energy": paper.get("energy", np.nan), "paper_total": paper.get("total", np.nan),
                      "fallbacks": s["fallbacks"],
-                     "budget_overruns": s["budget_overruns"], "near_budget": s["near_budget"]})
+                     "budget_overruns": s["budget_overruns"], "near_budget": s["near_budget"],
+                     "alarms": alarm_rows(log)})
     return pd.DataFrame(rows)
 
 
@@ -122,18 +156,20 @@ def delay_study(nnarx: NNARX, profile: Steps, seed: int, delays=(0, 1, 3), t0_mi
 
 def seed_study(linear: LinearModel, nnarx: NNARX, Kp: float, Ki: float, profile: Steps, seeds,
                t0_min: float = COST_WINDOW_MIN[0], t_end_min: float = COST_WINDOW_MIN[1],
-               horizon: int = HORIZON, lam: float = LAMBDA, **kwargs) -> pd.DataFrame:
+               horizon: int = HORIZON, lam: float = LAMBDA, deployed: LinearModel | None = None,
+               **kwargs) -> pd.DataFrame:
     """Costs of every controller on plants with several seeds (noise, drift, calibration bias).
 
-    Returns one row per (seed, controller); :func:`paired_summary` turns it into means and paired
-    differences.
+    Returns one row per (seed, controller) with the costs and ``alarms`` (:func:`alarm_rows`; pass
+    ``monitor=`` to check the readings); :func:`paired_summary` turns it into means and paired differences.
     """
     rows = []
     for s in seeds:
-        controllers = make_controllers(linear, nnarx, Kp, Ki, horizon=horizon, lam=lam)
+        controllers = make_controllers(linear, nnarx, Kp, Ki, horizon=horizon, lam=lam, deployed=deployed)
         for name, log in run_all(controllers, profile, int(s), **kwargs).items():
             rows.append({"seed": int(s), "controller": name,
-                         **metrics.costs(log, lam=lam, t0_min=t0_min, t_end_min=t_end_min)})
+                         **metrics.costs(log, lam=lam, t0_min=t0_min, t_end_min=t_end_min),
+                         "alarms": alarm_rows(log)})
     return pd.DataFrame(rows)
 
 

@@ -21,10 +21,11 @@ import pandas as pd
 from ..events import Fallback
 from ..settings import BUDGET_S, COST_WINDOW_MIN, LAMBDA
 
-#: Paper values (Table 1): tracking, energy and total cost per controller.
+#: Paper values (Table 1): tracking, energy and total cost per controller (the paper's linear MPC is the row
+#: with the maximum-likelihood noise model; the deployed one of this study has no paper value).
 PAPER_TABLE = {
     "PI": {"tracking": 5.30, "energy": 4.48, "total": 9.78},
-    "Linear MPC": {"tracking": 5.66, "energy": 3.93, "total": 9.59},
+    "Linear MPC, MLE noise model": {"tracking": 5.66, "energy": 3.93, "total": 9.59},
     "NN-MPC": {"tracking": 5.97, "energy": 2.80, "total": 8.77},
 }
 

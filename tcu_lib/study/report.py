@@ -6,11 +6,19 @@ Only ``make paper`` writes the README block (notebook 05 with ``update_readme``)
 
 from __future__ import annotations
 
+import math
 from pathlib import Path
 
 import pandas as pd
 
 from .. import io
+
+
+def _num(v: float, math_mode: bool = False) -> str:
+    """Two decimals as in the paper; a row without a paper value (NaN) shows a dash."""
+    if math.isnan(v):
+        return "--" if math_mode else "–"
+    return f"${v:.2f}$" if math_mode else f"{v:.2f}"
 
 
 def to_markdown(table: pd.DataFrame) -> str:
@@ -19,7 +27,7 @@ def to_markdown(table: pd.DataFrame) -> str:
              "|---|---|---|---|---|---|---|"]
     for r in table.itertuples():
         lines.append(f"| {r.controller} | {r.tracking:.2f} | {r.energy:.2f} | {r.total:.2f} | "
-                     f"{r.paper_tracking:.2f} | {r.paper_energy:.2f} | {r.paper_total:.2f} |")
+                     f"{_num(r.paper_tracking)} | {_num(r.paper_energy)} | {_num(r.paper_total)} |")
     return "\n".join(lines) + "\n"
 
 
@@ -38,7 +46,8 @@ def to_latex(table: pd.DataFrame) -> str:
     for i in table.index:
         r = table.loc[i]
         lines.append(f"{r.controller} & {cell(i, 'tracking')} & {cell(i, 'energy')} & {cell(i, 'total')} & "
-                     f"${r.paper_tracking:.2f}$ & ${r.paper_energy:.2f}$ & ${r.paper_total:.2f}$ \\\\")
+                     f"{_num(r.paper_tracking, True)} & {_num(r.paper_energy, True)} & "
+                     f"{_num(r.paper_total, True)} \\\\")
     lines += [r"\bottomrule", r"\end{tabular}"]
     return "\n".join(lines) + "\n"
 
@@ -104,14 +113,32 @@ PAPER_ORDER = {"tracking": "PI", "energy": "NN-MPC", "total": "NN-MPC"}
 
 
 def ordering_verdict(table: pd.DataFrame) -> str:
-    """One sentence per cost: which controller is lowest here, and whether the paper's ordering holds."""
-    low = {c: table.loc[table[c].idxmin(), "controller"] for c in PAPER_ORDER}
-    return " ".join(f"Lowest {c}: {low[c]} (paper: {PAPER_ORDER[c]}; "
+    """One sentence per cost: which of the paper's controllers is lowest here, and whether the paper's
+    ordering holds; then where each row without a paper value (the deployed linear MPC) ranks."""
+    paper = table[table.paper_total.notna()]
+    low = {c: paper.loc[paper[c].idxmin(), "controller"] for c in PAPER_ORDER}
+    text = " ".join(f"Lowest {c} of the paper's rows: {low[c]} (paper: {PAPER_ORDER[c]}; "
                     f"{'holds' if low[c] == PAPER_ORDER[c] else 'does not hold'})." for c in PAPER_ORDER)
+    for r in table[table.paper_total.isna()].itertuples():
+        ranks = {c: int((table[c] < getattr(r, c)).sum()) + 1 for c in PAPER_ORDER}
+        text += (f" {r.controller} ranks " + ", ".join(f"{ranks[c]} of {len(table)} in {c}" for c in ranks)
+                 + ".")
+    return text
+
+
+def hold_markdown(hold: pd.DataFrame) -> str:
+    """:func:`tcu_lib.study.noise.hold_energy` per controller as a Markdown table."""
+    lines = ["| controller | energy | heating | cooling | plant's need | energy / need |",
+             "|---|---|---|---|---|---|"]
+    for r in hold.itertuples():
+        lines.append(f"| {r.controller} | {r.energy:.2f} | {r.heat:.2f} | {r.cool:.2f} | {r.need:.2f} | "
+                     f"{r.ratio:.2f} |")
+    return "\n".join(lines)
 
 
 def readme_block(table: pd.DataFrame, summary: pd.DataFrame, delay_table: pd.DataFrame, seed: int,
-                 window: tuple[float, float]) -> str:
+                 window: tuple[float, float], hold: pd.DataFrame | None = None,
+                 hold_T: float | None = None, hold_min: float | None = None) -> str:
     """The README's results section, written by notebook 05 from the run's numbers."""
     per = lambda col: ", ".join(f"{r.controller} {getattr(r, col)}" for r in table.itertuples())
     n_seeds = int(summary["seeds"].max())
@@ -122,7 +149,9 @@ def readme_block(table: pd.DataFrame, summary: pd.DataFrame, delay_table: pd.Dat
             f"Over {n_seeds} plant seeds (mean cost, and mean paired difference to PI; wins = seeds on which "
             "the controller beat PI):\n\n" + summary_markdown(summary) + "\n\n"
             f"NN-MPC with other computation delays (seed {seed}):\n\n" + delay_markdown(delay_table) + "\n\n"
-            + delay_verdict(table, delay_table) + "\n")
+            + delay_verdict(table, delay_table) + "\n"
+            + ("" if hold is None else f"\nHolding {hold_T:g} degC for {hold_min:g} minutes (energy of eq. "
+               f"14 against the plant's steady need, seed {seed}):\n\n" + hold_markdown(hold) + "\n"))
 
 
 def delay_verdict(table: pd.DataFrame, delay_table: pd.DataFrame) -> str:

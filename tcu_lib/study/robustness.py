@@ -10,13 +10,15 @@ process did, and during an unreachable-reference fault the injected reference is
 
 from __future__ import annotations
 
+import math
 from collections.abc import Callable
 
 import numpy as np
 import pandas as pd
 
-from ..events import is_programming_error, resolve_strict
+from ..events import describe, is_programming_error, resolve_strict
 from ..loop.faults import KINDS, Fault
+from ..loop.monitor import PlausibilityMonitor
 from ..loop.references import Steps
 from ..plant import WATER
 from ..protocols import Controller
@@ -45,8 +47,24 @@ def _true_tracking(log: pd.DataFrame, t_from: float, t_to: float) -> float:
     return float(np.mean((w.T_feed_true - w.r) ** 2))
 
 
+def detection(log: pd.DataFrame, start_s: float) -> tuple[float, str]:
+    """When and how the loop first noticed something at or after ``start_s``: the first row with an active
+    monitor alarm or a nonzero ``fallback`` code. Returns (seconds after ``start_s``, what: the alarms or
+    the fallback flags of that row), or (NaN, "") if nothing was noticed."""
+    w = log[log.t >= start_s]
+    alarm = w["alarm"].to_numpy(dtype=str) if "alarm" in w else np.full(len(w), "")
+    code = w["fallback"].to_numpy()
+    hit = np.flatnonzero((alarm != "") | (code != 0))
+    if not hit.size:
+        return math.nan, ""
+    i = int(hit[0])
+    what = alarm[i] if alarm[i] else describe(int(code[i]))
+    return float(w.t.iloc[i] - start_s), what
+
+
 def fault_study(factories: dict[str, Callable[[], Controller]], kinds=tuple(KINDS), seed: int = 0,
-                fault_start_s: int = 120, fault_end_s: int = 420, strict: bool | None = None) -> pd.DataFrame:
+                fault_start_s: int = 120, fault_end_s: int = 420, strict: bool | None = None,
+                monitor: PlausibilityMonitor | None = None) -> pd.DataFrame:
     """Run every (fault kind, controller) pair and tabulate how the loop held up.
 
     Parameters
@@ -60,6 +78,8 @@ def fault_study(factories: dict[str, Callable[[], Controller]], kinds=tuple(KIND
         Plant seed, the same for every run (the default water unit, as in :func:`experiments.run`).
     strict : bool, optional
         Let a programming error of a run propagate instead of recording it (default: ``TCU_STRICT``).
+    monitor : PlausibilityMonitor, optional
+        Checks the readings in every run, with and without the fault (:func:`experiments.make_monitor`).
     fault_start_s, fault_end_s : int
         Active interval of the fault [s] (shorter for the kinds of :data:`BRIEF_FAULTS`: a spike is a spike).
 
@@ -69,11 +89,15 @@ def fault_study(factories: dict[str, Callable[[], Controller]], kinds=tuple(KIND
         One row per (fault, controller): ``completed`` (False, with ``error``, if the run raised: the study
         carries on, and the caller must show the failures; notebook 06 stops on any), ``max_T_true`` [degC]
         against ``T_max`` (the interlock limit; the tank may overshoot it by a fraction of a kelvin in the
-        second the interlock trips), ``fallbacks`` (rows with a nonzero
-        ``fallback`` code, :class:`tcu_lib.events.Fallback`), and the tracking cost [K^2] of the true feed
-        temperature against the *nominal* reference, ``during`` the fault window and ``after`` (from the
-        step back on), each beside the same controller's run without the fault (``*_nofault``). The
-        scenario steps the reference up during the fault, or down for :data:`COOLING_FAULTS`.
+        second the interlock trips), ``fallbacks`` (rows with a nonzero ``fallback`` code,
+        :class:`tcu_lib.events.Fallback`), and the tracking cost [K^2] of the true feed temperature against
+        the *nominal* reference, ``during`` the fault window and ``after`` (from the step back on), each
+        beside the same controller's run without the fault (``*_nofault``); ``max_deviation_K``, the largest
+        :math:`|T^{feed}_{true} - r|` during the fault window (nominal reference), beside
+        ``max_deviation_nofault_K``; ``detected_after_s`` and ``detected_by`` (:func:`detection` from the
+        fault's start: the first monitor alarm or fallback), and ``nofault_alarms``, the rows with an alarm in
+        the run without the fault (false alarms: must be 0). The scenario steps the reference up during the
+        fault, or down for :data:`COOLING_FAULTS`.
     """
     strict = resolve_strict(strict)
     rows = []
@@ -86,21 +110,30 @@ def fault_study(factories: dict[str, Callable[[], Controller]], kinds=tuple(KIND
         fault = Fault(kind, fault_start_s, end)
         for name, make in factories.items():
             if (name, step_K) not in baselines:
-                baselines[(name, step_K)] = experiments.run(make(), profile, seed)
+                baselines[(name, step_K)] = experiments.run(make(), profile, seed, monitor=monitor)
             base = baselines[(name, step_K)]
             row = {"fault": kind, "controller": name, "completed": True, "error": ""}
             try:
-                log = experiments.run(make(), profile, seed, faults=[fault])
+                log = experiments.run(make(), profile, seed, faults=[fault], monitor=monitor)
             except Exception as exc:  # the study records a crash instead of stopping (but see strict)
                 if strict and is_programming_error(exc):
                     raise
                 rows.append({**row, "completed": False, "error": f"{type(exc).__name__}: {exc}"})
                 continue
             nominal = log.assign(r=profile.sample(1.0))  # score against the reference of the scenario
+            window = (nominal.t >= fault_start_s) & (nominal.t < fault_end_s)
+            during = nominal[window]
+            base_during = base[window.to_numpy()]
+            delay, by = detection(log, fault_start_s)
             rows.append({**row, "max_T_true": float(log.T_feed_true.max()), "T_max": WATER.T_max,
                          "fallbacks": int(np.count_nonzero(log["fallback"].to_numpy())),
                          "tracking_during": _true_tracking(nominal, fault_start_s, fault_end_s),
                          "tracking_during_nofault": _true_tracking(base, fault_start_s, fault_end_s),
                          "tracking_after": _true_tracking(nominal, t_back, profile.duration),
-                         "tracking_after_nofault": _true_tracking(base, t_back, profile.duration)})
+                         "tracking_after_nofault": _true_tracking(base, t_back, profile.duration),
+                         "max_deviation_K": float(np.max(np.abs(during.T_feed_true - during.r))),
+                         "max_deviation_nofault_K": float(np.max(np.abs(base_during.T_feed_true
+                                                                        - base_during.r))),
+                         "detected_after_s": delay, "detected_by": by,
+                         "nofault_alarms": int((base["alarm"] != "").sum()) if "alarm" in base else 0})
     return pd.DataFrame(rows)

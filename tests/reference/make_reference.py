@@ -14,10 +14,14 @@ What it writes, all into ``tests/reference/`` (through :mod:`tcu_lib.io`, atomic
     architecture (N = 8, 10 tanh neurons, eqs. 6-10) trained 600 seeded epochs
     (:func:`tcu_lib.models.nnarx.train`, Section III-D). They are rough but real models (the NNARX's free-run
     validation RMSE is about 1 K); they are test fixtures, not the study's models (those live in ``models/``).
+``linear_deployed.json``
+    The same linear model with the deployed noise model (:func:`tcu_lib.models.linear.als.
+    deployed_noise_model` on the two training logs): the model of the row "Linear MPC, ALS noise model".
 ``nnarx_one_step.json``
     Notebook 03's comparison model (:func:`trap_model`: the study's data set, the one-step reading of eq. 13),
     whose OCP has local minima after steps up: the fixture of the NN-MPC's trap tests in ``test_mpc.py``.
-``closed_loop_pi.csv``, ``closed_loop_linear_mpc.csv``, ``closed_loop_nn_mpc.csv``
+``closed_loop_pi.csv``, ``closed_loop_linear_mpc.csv``, ``closed_loop_linear_mpc_als.csv``,
+``closed_loop_nn_mpc.csv``
     A 5-minute closed loop of each controller (:func:`tcu_lib.study.experiments.run`: r = 50 degC, a step to
     56 degC at 120 s, plant seed :data:`PLANT_SEED`; MPCs with the fixed 1 s delay and the 3 s budget of the
     study). Columns :data:`COLUMNS`, one row per second, floats at ``%.17g`` (every double round-trips
@@ -54,6 +58,7 @@ from tcu_lib import io, paths, settings
 from tcu_lib.data import dataset, resample
 from tcu_lib.loop.references import Steps
 from tcu_lib.models.linear import LinearModel, fit_mle
+from tcu_lib.models.linear.als import deployed_noise_model
 from tcu_lib.models.nnarx import NNARX, TrainResult, train
 from tcu_lib.study import experiments
 
@@ -87,8 +92,8 @@ MAX_SOLVE_FRACTION = 0.1
 #: Columns of the reference CSVs (the logged signals; no wall times).
 COLUMNS = ["t", "r", "T_feed", "u_heat", "u_cool", "ud_heat", "ud_cool", "T_feed_true"]
 #: File of each controller's reference.
-FILES = {"PI": "closed_loop_pi.csv", "Linear MPC": "closed_loop_linear_mpc.csv",
-         "NN-MPC": "closed_loop_nn_mpc.csv"}
+FILES = {"PI": "closed_loop_pi.csv", experiments.LINEAR_MLE: "closed_loop_linear_mpc.csv",
+         experiments.LINEAR_ALS: "closed_loop_linear_mpc_als.csv", "NN-MPC": "closed_loop_nn_mpc.csv"}
 
 
 def versions() -> dict[str, str]:
@@ -98,11 +103,12 @@ def versions() -> dict[str, str]:
             "tcu_lib": tcu_lib.__version__, "machine": platform.machine(), "system": platform.system()}
 
 
-def build_models() -> tuple[LinearModel, NNARX, dict, TrainResult]:
-    """The linear model and the NNARX of the references, from a seeded PI data set (deterministic).
+def build_models() -> tuple[LinearModel, LinearModel, NNARX, dict, TrainResult]:
+    """The linear models and the NNARX of the references, from a seeded PI data set (deterministic).
 
-    Returns the two models, a JSON-ready summary (fit status, fit warnings, NNARX best epoch and RMSE) and
-    the NNARX's training result (saved with its settings).
+    Returns the linear model, the same with the deployed noise model, the NNARX, a JSON-ready summary (fit
+    status, fit warnings, NNARX best epoch and RMSE) and the NNARX's training result (saved with its
+    settings).
     """
     refs, val = dataset.identification_references(DATA_SEED, N_TRAIN, TRAIN_S, VAL_S, T_LOW, T_HIGH,
                                                   HOLD_MIN_S, HOLD_MAX_S)
@@ -112,6 +118,7 @@ def build_models() -> tuple[LinearModel, NNARX, dict, TrainResult]:
     with warnings.catch_warnings(record=True) as caught:
         warnings.simplefilter("always")
         linear = fit_mle(train_data)
+    deployed, noise = deployed_noise_model(linear, logs[:N_TRAIN])
     result = train(None, train_data, val_data, max_epochs=EPOCHS, seed=TRAIN_SEED, progress=False,
                    input_bounds=(0.0, 1.0))
     nnarx = result.model
@@ -120,12 +127,13 @@ def build_models() -> tuple[LinearModel, NNARX, dict, TrainResult]:
     summary = {
         "linear": {"a": linear.a, "b_h": linear.b_h, "b_c": linear.b_c, "R": linear.R,
                    "status": linear.fit_info["status"], "warnings": [str(w.message) for w in caught]},
+        "linear_deployed": {"q1": noise.q1, "q2": noise.q2, "R": noise.R, "n_samples": noise.n_samples},
         "nnarx": {"best_epoch": int(best), "stopped": result.stopped,
                   # free-run validation RMSE [degC] = sqrt(scaled MSE) * y_scale
                   "val_free_run_rmse_degC": float(np.sqrt(result.history["val_free_run"][i_best])
                                                   * float(nnarx.y_scale[0]))},
     }
-    return linear, nnarx, summary, result
+    return linear, deployed, nnarx, summary, result
 
 
 def trap_model() -> TrainResult:
@@ -142,9 +150,9 @@ def trap_model() -> TrainResult:
                  input_bounds=(0.0, 1.0), progress=False)
 
 
-def run_references(linear: LinearModel, nnarx: NNARX) -> dict[str, pd.DataFrame]:
-    """The full closed-loop logs of the three controllers (fresh controllers, same plant seed)."""
-    controllers = experiments.make_controllers(linear, nnarx, KP, KI)
+def run_references(linear: LinearModel, deployed: LinearModel, nnarx: NNARX) -> dict[str, pd.DataFrame]:
+    """The full closed-loop logs of the controllers of Table 1 (fresh controllers, same plant seed)."""
+    controllers = experiments.make_controllers(linear, nnarx, KP, KI, deployed=deployed)
     return {name: experiments.run(c, PROFILE, PLANT_SEED, delay=0 if name == "PI" else DELAY_S,
                                   budget_s=BUDGET_S)
             for name, c in controllers.items()}
@@ -172,12 +180,13 @@ def reference_frame(log: pd.DataFrame) -> pd.DataFrame:
 
 
 def main() -> int:
-    linear, nnarx, summary, result = build_models()
-    logs = run_references(linear, nnarx)
+    linear, deployed, nnarx, summary, result = build_models()
+    logs = run_references(linear, deployed, nnarx)
     problems = {name: p for name, log in logs.items() if (p := nominal_problems(log))}
     if problems:
         raise RuntimeError(f"make_reference: the reference runs are not nominal, nothing written: {problems}")
     files = {"linear.json": linear.save(FOLDER / "linear.json"),
+             "linear_deployed.json": deployed.save(FOLDER / "linear_deployed.json"),
              "nnarx.json": result.save(FOLDER / "nnarx.json"),
              "nnarx_one_step.json": trap_model().save(FOLDER / "nnarx_one_step.json")}
     for name, log in logs.items():

@@ -83,11 +83,18 @@ class ALSResult:
         return np.diag([self.q1, self.q2])
 
 
-def steady_predictor_gain(model: LinearModel, Q: np.ndarray, R: float) -> np.ndarray:
-    """Steady predictor gain :math:`L = A K` of the Kalman filter with covariances (Q, R), shape (2, 1)."""
+def steady_kalman_gain(model: LinearModel, Q: np.ndarray, R: float) -> np.ndarray:
+    r"""Steady Kalman (update) gain :math:`K = P C' (C P C' + R)^{-1}` of eq. (4) with covariances (Q, R),
+    shape (2, 1), :math:`P` the prior covariance of the filter's Riccati equation: the share of each
+    innovation that the filter adds to :math:`\hat x^1` and :math:`\hat x^2`."""
     A, C = model.A, model.C
     P = scipy.linalg.solve_discrete_are(A.T, C.T, np.asarray(Q, dtype=float), np.array([[float(R)]]))
-    return A @ (P @ C.T / ((C @ P @ C.T).item() + R))
+    return P @ C.T / ((C @ P @ C.T).item() + R)
+
+
+def steady_predictor_gain(model: LinearModel, Q: np.ndarray, R: float) -> np.ndarray:
+    """Steady predictor gain :math:`L = A K` of the Kalman filter with covariances (Q, R), shape (2, 1)."""
+    return model.A @ steady_kalman_gain(model, Q, R)
 
 
 def innovations(model: LinearModel, L: np.ndarray, y: np.ndarray, u: np.ndarray) -> np.ndarray:
