@@ -16,7 +16,7 @@ export OPENBLAS_NUM_THREADS := 1
 export MKL_NUM_THREADS := 1
 export PYTHONHASHSEED := 0
 
-.PHONY: help env lock paper test typecheck mutation refs bench lab clean
+.PHONY: help env lock paper test typecheck mutation refs bench lab strip hooks clean
 
 help: ## List the targets
 	@echo "TCU study: learning-based MPC of a temperature control unit"
@@ -40,8 +40,10 @@ lock: ## Re-resolve requirements.in into environment.lock (with hashes)
 	  $$(test -d /opt/wheels && echo --find-links /opt/wheels) requirements.in -o environment.lock
 	@echo "==> environment.lock updated; run 'make env'"
 
+# `make paper VARIANT=oil ROOT=build/oil`: the study of another unit into its own folder (ROOT alone: the
+# water study there). Without ROOT the committed folders are written, which only the water unit may do.
 paper: env ## Run the whole study: notebooks 01.. in order into build/, outputs to data/ models/ figures/ results/
-	$(BIN)/python -m tcu_lib.pipeline
+	$(BIN)/python -m tcu_lib.pipeline $(if $(ROOT),--root $(ROOT)) $(if $(VARIANT),-p variant $(VARIANT))
 
 test: env typecheck ## Type-check tcu_lib, then run the tests, the doctests and every notebook in quick mode
 	$(BIN)/python -m pytest -n 2 --dist loadfile
@@ -63,8 +65,20 @@ refs: env ## Regenerate the stored reference trajectories of tests/reference (af
 bench: env ## Run the speed benchmarks (tables and ratios; no assertions)
 	@for b in benchmarks/bench_*.py; do echo "==> $$b"; $(BIN)/python $$b; done
 
-lab: env ## Start JupyterLab on 127.0.0.1:8888
-	$(BIN)/jupyter lab --no-browser --ip 127.0.0.1 --port 8888 $$( [ "$$(id -u)" = 0 ] && echo --allow-root )
+strip: env ## Strip outputs and execution counts from notebooks/*.ipynb (what the git filter does on commit)
+	$(BIN)/nbstripout notebooks/*.ipynb
+
+hooks: env ## Install the git filter that strips notebook outputs when they are staged (nbstripout)
+	@$(BIN)/nbstripout --install --attributes .gitattributes && echo "==> git filter nbstripout installed"
+
+PORT ?= 8888
+lab: env hooks ## Start JupyterLab on 127.0.0.1:$(PORT); prints the URL with its token and where outputs go
+	@token=$$($(BIN)/python -c "import secrets; print(secrets.token_hex(16))"); \
+	echo "==> JupyterLab: open http://127.0.0.1:$(PORT)/lab?token=$$token"; \
+	echo "    Your runs write to build/work/ (data, models, figures, results); the committed study stays as it"; \
+	echo "    is (only 'make paper' writes it). Outputs are stripped from notebooks/ when you stage them."; \
+	$(BIN)/jupyter lab --no-browser --ip 127.0.0.1 --port $(PORT) --IdentityProvider.token=$$token \
+	  $$( [ "$$(id -u)" = 0 ] && echo --allow-root )
 
 clean: ## Remove build products and caches (keeps .venv and the committed outputs)
 	rm -rf build .pytest_cache .ruff_cache .hypothesis

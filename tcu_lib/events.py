@@ -15,8 +15,11 @@ environment variable ``TCU_STRICT`` (``1``: on); the test suite sets it.
 
 from __future__ import annotations
 
+import contextlib
 import enum
 import os
+import warnings
+from collections.abc import Iterator
 
 #: Exceptions that mean a bug in the code rather than a problem of the unit or the solver.
 PROGRAMMING_ERRORS: tuple[type[BaseException], ...] = (
@@ -74,3 +77,29 @@ def describe(code: int) -> str:
     """
     flags = [f.name for f in Fallback if f.value and int(code) & f.value]
     return "|".join(str(n) for n in flags) or "NONE"
+
+
+@contextlib.contextmanager
+def as_notes(*categories: type[Warning]) -> Iterator[list[str]]:
+    """Print the warnings of ``categories`` (default: UserWarning) raised inside as ``note: ...`` lines.
+
+    For notebooks, where a warning is expected and explained in the text (a maximum-likelihood estimate on
+    the edge of its admissible set, say): in JupyterLab a warning looks like an error (stderr, red), a note
+    does not. Other warnings pass through unchanged. Yields the list of notes.
+
+    >>> import warnings
+    >>> with as_notes() as notes:
+    ...     warnings.warn("q2 is on its bound")
+    note: q2 is on its bound
+    """
+    kinds = categories or (UserWarning,)
+    notes: list[str] = []
+    with warnings.catch_warnings(record=True) as caught:
+        warnings.simplefilter("always")
+        yield notes
+    for w in caught:
+        if issubclass(w.category, kinds):
+            notes.append(str(w.message))
+            print(f"note: {w.message}")
+        else:
+            warnings.warn_explicit(w.message, w.category, w.filename, w.lineno)

@@ -18,7 +18,7 @@ from typing import Any
 
 import pandas as pd
 
-from .paths import ROOT, resolve
+from .paths import ROOT, repo_path, resolve
 
 
 @contextlib.contextmanager
@@ -121,7 +121,7 @@ def check_file_records(records: Any, where: str, verify: bool = False) -> list[d
         raise ValueError(f"{where}field 'data_files': expected a list of {{'path', 'sha256'}} objects")
     if verify:
         for e in records:
-            dp = resolve(e["path"])
+            dp = repo_path(e["path"])
             if not dp.is_file():
                 raise ValueError(f"{where}field 'data_files': {e['path']} does not exist")
             if sha256_file(dp) != e["sha256"]:

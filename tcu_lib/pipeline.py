@@ -3,23 +3,62 @@
 Executed copies go to ``build/`` (never over the sources). The run stops at the first failing notebook and
 names it and the failing cell. Wall time is printed per notebook and in total.
 
+The pipeline sets the study folder of the notebooks it runs (``$TCU_STUDY_ROOT``, :mod:`tcu_lib.paths`):
+the repository by default, so that ``make paper`` writes the committed ``data/ models/ figures/ results/``
+(and notebook 05 the README's results block), or ``--root DIR``. Parameters are passed with papermill's
+syntax, ``-p NAME VALUE`` (values parsed as papermill does: ``True``, ``3``, ``0.5``, else a string); a
+name that none of the notebooks declares is an error, before anything runs.
+
 Usage::
 
-    python -m tcu_lib.pipeline                  # the full study, writing data/, models/, figures/, results/
-    python -m tcu_lib.pipeline --quick --root /tmp/x   # quick mode, every folder under /tmp/x
+    python -m tcu_lib.pipeline                          # the full study into the committed folders
+    python -m tcu_lib.pipeline --quick --root /tmp/x    # quick mode, every folder under /tmp/x
+    python -m tcu_lib.pipeline --root build/oil -p variant oil     # the study of another unit
+    python -m tcu_lib.pipeline notebooks/05_experiments.ipynb --root build/lam10 -p lam 10
 """
 
 from __future__ import annotations
 
 import argparse
+import contextlib
+import os
 import sys
 import time
+from collections.abc import Iterator
 from pathlib import Path
 
 from . import paths
 
-#: The folder parameters a notebook may declare; each is redirected under ``--root`` when given.
+#: The folder parameters a notebook may declare (empty by default: the study folder, :mod:`tcu_lib.paths`).
 FOLDER_PARAMETERS = ("data_dir", "models_dir", "figures_dir", "results_dir")
+#: The plant variant of the committed study (another one needs its own ``--root``).
+COMMITTED_VARIANT = "water"
+
+
+def parse_value(text: str):
+    """A ``-p`` value as papermill reads it: ``True``/``False``/``None``, an int, a float, else the string."""
+    if text in ("True", "False", "None"):
+        return {"True": True, "False": False, "None": None}[text]
+    for kind in (int, float):
+        try:
+            return kind(text)
+        except ValueError:
+            pass
+    return text
+
+
+@contextlib.contextmanager
+def study_folder(root: Path) -> Iterator[None]:
+    """Set ``$TCU_STUDY_ROOT`` to ``root`` for the kernels started inside (restored afterwards)."""
+    old = os.environ.get(paths.ENV_ROOT)
+    os.environ[paths.ENV_ROOT] = str(root)
+    try:
+        yield
+    finally:
+        if old is None:
+            del os.environ[paths.ENV_ROOT]
+        else:
+            os.environ[paths.ENV_ROOT] = old
 
 
 def numbered_notebooks(folder: Path = paths.NOTEBOOKS) -> list[Path]:
@@ -59,20 +98,42 @@ def run_notebook(nb: Path, out: Path, parameters: dict, timeout_s: int = 1800) -
     return time.perf_counter() - t0
 
 
-def run_all(notebooks: list[Path], build_dir: Path, quick: bool = False, root: Path | None = None,
-            echo=print) -> dict[str, float]:
-    """Run ``notebooks`` in order; return wall times by notebook name. Stops at the first failure."""
-    parameters: dict = {"quick": quick}
-    if root is not None:
-        for name in FOLDER_PARAMETERS:
-            parameters[name] = str(Path(root) / name.removesuffix("_dir"))
-        parameters["update_readme"] = False  # the README shows the committed results only
-    times = {}
+def check_parameters(notebooks: list[Path], parameters: dict, root: Path) -> None:
+    """Refuse, before anything runs, a parameter no notebook of the run declares, and another plant variant
+    than the committed study's in the repository's own folders."""
+    import papermill as pm
+
+    declared = set()
     for nb in notebooks:
-        echo(f"==> {nb.name}{' (quick)' if quick else ''}")
-        dt = run_notebook(nb, build_dir / nb.name, parameters)
-        times[nb.name] = dt
-        echo(f"    {nb.name}: {dt:6.1f} s")
+        declared |= set(pm.inspect_notebook(str(nb)))
+    unknown = sorted(set(parameters) - declared)
+    if unknown:
+        names = [nb.name for nb in notebooks]
+        raise ValueError(f"unknown parameter(s) {', '.join(unknown)}: none of {names} declares them "
+                         f"(declared: {', '.join(sorted(declared))})")
+    variant = parameters.get("variant", COMMITTED_VARIANT)
+    if root == paths.ROOT and variant != COMMITTED_VARIANT:
+        raise ValueError(f"variant {variant!r}: the committed study is of the {COMMITTED_VARIANT!r} unit; "
+                         "run another variant into its own folder with --root DIR")
+
+
+def run_all(notebooks: list[Path], build_dir: Path, quick: bool = False, root: Path | None = None,
+            parameters: dict | None = None, echo=print) -> dict[str, float]:
+    """Run ``notebooks`` in order in the study folder ``root`` (default: the repository); return wall times
+    by notebook name. Stops at the first failure. ``parameters`` go to every notebook that declares them."""
+    root = paths.ROOT if root is None else paths.resolve(root)
+    params = {**(parameters or {}), "quick": quick} if quick else dict(parameters or {})
+    check_parameters(notebooks, params, root)
+    for name in FOLDER_PARAMETERS:  # a folder given here is relative to the caller's working directory
+        if str(params.get(name, "")).strip():
+            params[name] = str(paths.resolve(params[name]))
+    times = {}
+    with study_folder(root):
+        for nb in notebooks:
+            echo(f"==> {nb.name}{' (quick)' if quick else ''} -> {root}")
+            dt = run_notebook(nb, build_dir / nb.name, params)
+            times[nb.name] = dt
+            echo(f"    {nb.name}: {dt:6.1f} s")
     return times
 
 
@@ -80,13 +141,22 @@ def main(argv: list[str] | None = None) -> int:
     ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     ap.add_argument("notebooks", nargs="*", help="notebooks to run (default: all numbered ones, in order)")
     ap.add_argument("--quick", action="store_true", help="pass quick=True (short runs, as make test does)")
-    ap.add_argument("--root", type=Path, help="redirect data/models/figures/results under this folder")
-    ap.add_argument("--build", type=Path, default=paths.BUILD, help="folder for executed notebooks")
+    ap.add_argument("--root", type=Path, help="study folder: data/ models/ figures/ results/ under it "
+                    "(default: the repository's committed folders)")
+    ap.add_argument("--build", type=Path, help="folder for executed notebooks (default: build/, or "
+                    "ROOT/build with --root)")
+    ap.add_argument("-p", "--parameter", nargs=2, action="append", default=[], metavar=("NAME", "VALUE"),
+                    help="a notebook parameter, papermill's syntax (repeatable)")
     args = ap.parse_args(argv)
     nbs = [Path(p).resolve() for p in args.notebooks] or numbered_notebooks()
+    build = args.build or (paths.BUILD if args.root is None else paths.resolve(args.root) / "build")
+    parameters = {name: parse_value(value) for name, value in args.parameter}
     t0 = time.perf_counter()
     try:
-        times = run_all(nbs, args.build, quick=args.quick, root=args.root)
+        times = run_all(nbs, build, quick=args.quick, root=args.root, parameters=parameters)
+    except ValueError as exc:  # a refused parameter: nothing ran
+        print(f"\nREFUSED: {exc}", file=sys.stderr)
+        return 2
     except NotebookFailed as exc:
         print(f"\nFAILED: {exc}", file=sys.stderr)
         return 1

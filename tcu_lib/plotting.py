@@ -10,6 +10,7 @@ from __future__ import annotations
 import io as _io
 import shutil
 from pathlib import Path
+from typing import Any
 
 import matplotlib.pyplot as plt
 
@@ -19,6 +20,14 @@ from . import io
 COLORS = {"PI": "#1b9e77", "Linear MPC": "#d95f02", "NN-MPC": "#7570b3", "reference": "#444444",
           # the two linear MPCs of Table 1: the paper's in its colour, the deployed one in a lighter orange
           "Linear MPC, MLE noise model": "#d95f02", "Linear MPC, ALS noise model": "#e6ab02"}
+
+#: Line styles of the controllers, so that traces that overlap stay apart (also in print and for readers who
+#: do not tell the colours apart).
+LINESTYLES = {"PI": "-", "Linear MPC, MLE noise model": "--", "Linear MPC, ALS noise model": "-.",
+              "NN-MPC": (0, (1, 1)), "Linear MPC": "--"}
+#: The paper's words for the code's names, for legends.
+TERMS = {"lifted": "lifted (this study)", "multiple_shooting": "multiple shooting (as in the paper)",
+         "free_run": "free run", "one_step": "one-step"}
 
 STYLE = {
     "figure.figsize": (7.0, 3.6),
@@ -38,6 +47,11 @@ STYLE = {
 def use_style() -> None:
     """Apply the study's matplotlib style."""
     plt.rcParams.update(STYLE)  # type: ignore[arg-type]  # matplotlib types the keys as literals
+
+
+def legend_outside(ax: plt.Axes, **kwargs) -> Any:
+    """The legend of ``ax`` to the right of the axes, off the data (``savefig`` keeps it in the frame)."""
+    return ax.legend(loc="upper left", bbox_to_anchor=(1.01, 1.0), borderaxespad=0.0, **kwargs)
 
 
 def has_tex() -> bool:

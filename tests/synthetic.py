@@ -2,11 +2,16 @@
 
 * :func:`linear_closed_loop`: eq. (4) itself, with known parameters and noise, under a simple controller,
   for the consistency checks of the maximum-likelihood fit.
+* :func:`linear_closed_loop_heater_only`: the same for a unit without cooling valve (``u_cool`` = 0), for
+  the absent-cooler fit and, with a model that has a heat loss, the loss term (``docs/linear_loss.md``).
 * :func:`nnarx_test_system`: a small nonlinear thermal system at 6 s (temperature-dependent cooling), for the
   NNARX tests and training benchmark.
 * :func:`reference_script`: ``tests/reference/make_reference.py`` as a module (settings of the stored runs).
 * :func:`reference_models`: the small models of ``tests/reference`` by role, ready for
   ``experiments.make_controllers(**reference_models(), ...)``.
+* :func:`real_log` and :func:`real_log_set`: simulated PI logs turned into what a real heater-only unit's
+  logger writes (jittered time stamps, inputs in percent, no simulator truths, optional stalls), for the
+  tests of :mod:`tcu_lib.data.regrid`.
 
 The benchmarks import this module from ``tests/`` so that they measure exactly the systems the tests check.
 """
@@ -20,6 +25,7 @@ import numpy as np
 import pandas as pd
 
 from tcu_lib import paths
+from tcu_lib.data import examples
 from tcu_lib.models.linear import LinearModel
 
 #: Folder of the stored reference models and trajectories.
@@ -96,3 +102,32 @@ def reference_models() -> dict:
     return {"linear": LinearModel.load(REFERENCE / "linear.json"),
             "deployed": LinearModel.load(REFERENCE / "linear_deployed.json"),
             "nnarx": NNARX.load(REFERENCE / "nnarx.json")}
+
+
+#: Columns the logger of a heater-only unit writes: no simulator truths, no digital commands of the delta
+#: modulator, no PI notes and no cooling input (``real_log(cooler=True)`` adds ``u_cool``).
+# the "real" logs of the tests are the library's example logs (tcu_lib.data.examples), not a copy of them
+REAL_LOG_COLUMNS = examples.REAL_LOG_COLUMNS
+real_log = examples.as_real_log
+real_log_set = examples.example_log_set
+
+
+def linear_closed_loop_heater_only(model: LinearModel, n: int, rng: np.random.Generator, Kp: float = 0.3,
+                                   hold: int = 100) -> pd.DataFrame:
+    """:func:`linear_closed_loop` for a unit without cooling valve: ``u_cool`` is 0 in every row.
+
+    The same references and noise draws; the law is u_heat = clip(Kp (r - y), 0, 1). Only a heat-loss term of
+    the model (``ell``, ``T_loss``) or the noise lowers the temperature, so give the model one for data that
+    follow the references down as well as up.
+    """
+    L = np.linalg.cholesky(model.Q)
+    x = np.array([40.0, 40.0])
+    rows = []
+    for k in range(n):
+        if k % hold == 0:
+            r = rng.uniform(30.0, 70.0)
+        y = x[1] + np.sqrt(model.R) * rng.standard_normal()
+        u = np.array([min(max(Kp * (r - y), 0.0), 1.0), 0.0])
+        rows.append((model.dt * k, y, u[0], u[1]))
+        x = model.step(x, u) + L @ rng.standard_normal(2)
+    return pd.DataFrame(rows, columns=["t", "T_feed", "u_heat", "u_cool"])

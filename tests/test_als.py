@@ -140,6 +140,13 @@ def test_deployed_noise_model_on_plant_logs(plant_logs):
     assert np.linalg.eigvalsh(dep.Q).min() > 0
 
 
+def test_deployed_noise_model_needs_a_settled_hold(plant_logs):
+    model = LinearModel.load(REFERENCE / "linear.json")
+    with pytest.raises(ValueError, match=r"no settled hold of 240 s or more after settle_s = 900 s in any of "
+                                         r"the 2 logs; use a smaller settle_s"):
+        deployed_noise_model(model, plant_logs, settle_s=900.0)
+
+
 def test_bad_arguments():
     df = linear_closed_loop(TRUE, 30, np.random.default_rng(0))
     with pytest.raises(ValueError, match=r"als: segment 0: too few samples \(30 rows\); need at least 40"):

@@ -6,6 +6,7 @@ import pytest
 
 from tcu_lib.models.linear import LinearModel
 from tcu_lib.models.nnarx import NNARX
+from tcu_lib.study import compare
 from tcu_lib.study.compare import filtered_states, open_loop_errors, open_loop_predictions
 
 
@@ -64,3 +65,13 @@ def test_bad_arguments(experiment):
         open_loop_predictions(NNARX(N=4, hidden=5).fit_scaling([experiment]), experiment, 5, starts=[2])
     with pytest.raises(TypeError, match="LinearModel or an NNARX"):
         open_loop_predictions(object(), experiment, 5)
+
+
+def test_window_starts_are_common_to_both_models():
+    """From the largest NNARX history on (a linear model needs none), to the last row a full window fits."""
+    df = pd.DataFrame({"t": 6.0 * np.arange(50), "T_feed": 40.0, "u_heat": 0.0, "u_cool": 0.0})
+    nn2, nn8 = NNARX(N=2, hidden=3, seed=0), NNARX(N=8, hidden=3, seed=0)
+    lin = LinearModel(a=0.4, b_h=0.7, b_c=-2.0, Q=np.diag([1e-3, 1e-3]), R=0.01)
+    np.testing.assert_array_equal(compare.window_starts([lin, nn2], df, 10), np.arange(2, 40))
+    np.testing.assert_array_equal(compare.window_starts([nn2, nn8], df, 10), np.arange(8, 40))
+    np.testing.assert_array_equal(compare.window_starts([lin], df, 10), np.arange(0, 40))

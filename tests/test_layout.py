@@ -2,8 +2,8 @@
 
 Layers, lowest first (a module may import from its own layer and the layers below):
 
-0. shared helpers: settings, checks, events, paths, io, protocols, plotting
-1. plant   2. loop   3. data   4. models   5. control   6. study   7. pipeline
+0. shared helpers: settings, checks, events, paths, io, protocols, plotting, parameters
+1. plant   2. loop   3. data   4. models   5. control   6. study   7. pipeline, byo (the entry points)
 
 Imports under ``if TYPE_CHECKING:`` are annotations only and do not count.
 """
@@ -18,8 +18,8 @@ import pytest
 from tcu_lib import paths
 
 LIB = paths.ROOT / "tcu_lib"
-LAYERS = [{"settings", "checks", "events", "paths", "io", "protocols", "plotting", "__init__"}, {"plant"},
-          {"loop"}, {"data"}, {"models"}, {"control"}, {"study"}, {"pipeline"}]
+LAYERS = [{"settings", "checks", "events", "paths", "io", "protocols", "plotting", "parameters", "__init__"},
+          {"plant"}, {"loop"}, {"data"}, {"models"}, {"control"}, {"study"}, {"pipeline", "byo"}]
 LAYER = {unit: i for i, units in enumerate(LAYERS) for unit in units}
 #: Modules longer than this must say why at their top (a line starting with "Length:" in the docstring).
 MAX_LINES = 500

@@ -4,22 +4,30 @@ Routes that must agree: the CasADi Kalman recursion vs filterpy's KalmanFilter (
 innovations likelihood vs a brute-force Gaussian density of the stacked outputs (scipy multivariate_normal);
 simulate/predict vs python-control's forced_response. Statistical check: the fit recovers known parameters
 of closed-loop data simulated from eq. (4) within 4 standard errors.
+
+Beyond the paper (last section): an absent cooler (b_c fixed at 0 on heater-only data) and the heat-loss
+term (recovery of ell and T_loss, the likelihood-ratio test's power on data with a loss and its level on data
+without one, the model file's structure).
 """
 
 from __future__ import annotations
 
+import dataclasses
 import json
+import math
 import warnings
 
 import control
 import numpy as np
 import pandas as pd
 import pytest
+from scipy import stats
 from scipy.stats import multivariate_normal
 from synthetic import linear_closed_loop as closed_loop
+from synthetic import linear_closed_loop_heater_only as heater_only
 
 from tcu_lib import io
-from tcu_lib.models.linear import FitError, LinearModel, fit_mle
+from tcu_lib.models.linear import FitError, LinearModel, compare_loss_term, fit_mle, likelihood_ratio_test
 
 # Truths of the consistency test, in the range expected on the simulated TCU at 6 s: a in 0.2-0.6,
 # b_h 0.5-1 K per step, b_c -1..-3 K per step, measurement sd 0.1 K; process noise sd 0.1 K (x1) and
@@ -406,3 +414,273 @@ def test_load_rejects_truncated_and_corrupt_files(saved, tmp_path):
         LinearModel.load(path)
     with pytest.raises(ValueError, match=r"nope\.json: no such model file"):
         LinearModel.load(tmp_path / "nope.json")
+
+
+# ---------------------------------------------------------------------------------------------------------
+# Beyond the paper: an absent cooler (b_c = 0) and the heat-loss term -ell (x1 - T_loss)
+# ---------------------------------------------------------------------------------------------------------
+
+# Heat loss of the order of the simulated unit's (18 W/K on ~80 kJ/K: a time constant of about 75 min, i.e.
+# ell ~ 1.3e-3 per 6 s step); twice that here so that 4000 samples pin it down to a few percent.
+LOSS_TRUTH = LinearModel(a=0.4, b_h=0.8, b_c=-2.0, Q=np.diag([0.01, 0.004]), R=0.01, ell=0.002, T_loss=22.0)
+# a unit without cooling valve, like the plant's heater-only variant (docs/plant.md): only the loss brings the
+# temperature down, with a time constant of 25 min, toward the idle temperature (ambient plus pump heat)
+HEATER_TRUTH = LinearModel(a=0.4, b_h=0.8, b_c=0.0, Q=np.diag([0.01, 0.004]), R=0.01, ell=0.004, T_loss=30.0)
+
+
+@pytest.fixture(scope="module")
+def loss_experiments() -> list[pd.DataFrame]:
+    rng = np.random.default_rng(20250101)
+    return [closed_loop(LOSS_TRUTH, 2000, rng), closed_loop(LOSS_TRUTH, 2000, rng)]
+
+
+@pytest.fixture(scope="module")
+def loss_comparison(loss_experiments):
+    """Both structures fitted on data with a loss (the paper's model is misspecified: q2 may hit its edge)."""
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore", UserWarning)  # the restricted fit's edge notes
+        return compare_loss_term(loss_experiments)
+
+
+def _z_scores(m: LinearModel, truth: LinearModel) -> dict:
+    se = m.summary()["std_error"].to_numpy()
+    return {n: z for n, z in zip(m.param_names, (m.params - truth.params) / se, strict=True)
+            if np.isfinite(z)}
+
+
+def test_loss_fit_recovers_truth_within_4_standard_errors(loss_comparison, loss_experiments):
+    m = loss_comparison.full
+    info = m.fit_info
+    assert m.has_loss and m.param_names == ("a", "b_h", "b_c", "q1", "q2", "R", "ell", "T_loss")
+    assert info["structure"]["T_loss"] == "estimated" and info["fixed_parameters"] == {}
+    assert info["on_edge"] == [] and info["warnings"] == []
+    z = _z_scores(m, LOSS_TRUTH)
+    # 4 SE as in the paper's model's test (8 parameters: |z| > 4 somewhere with probability 5e-4); measured
+    # |z| <= 1.5 (ell 0.7, T_loss 0.7: ell = 0.00209, T_loss = 23.2 degC)
+    assert len(z) == 8 and max(abs(v) for v in z.values()) < 4.0, z
+    se = info["std_errors"]
+    # informative: SE of ell below 10 % (measured 6.6 %), of T_loss below 3 K (measured 1.75 K): T_loss =
+    # d/ell is the poorly determined one, identified only through the variation of x1 around it
+    assert se["ell"] < 0.1 * LOSS_TRUTH.ell and se["T_loss"] < 3.0
+    ll_hat = m.log_likelihood(loss_experiments)
+    assert ll_hat >= LOSS_TRUTH.log_likelihood(loss_experiments)
+    assert info["neg_log_likelihood"] == pytest.approx(-ll_hat, rel=1e-12, abs=1e-9)
+    cov = np.array(info["covariance"], dtype=float)  # 8x8, T_loss by the delta method
+    np.testing.assert_allclose(np.sqrt(np.diag(cov)), [se[n] for n in m.param_names], rtol=1e-12)
+    assert np.linalg.eigvalsh(cov)[0] > 0
+
+
+def test_loss_fit_with_fixed_T_loss(loss_comparison, loss_experiments):
+    with warnings.catch_warnings():
+        warnings.simplefilter("error")
+        m = fit_mle(loss_experiments, loss=True, T_loss=22.0)
+    info = m.fit_info
+    assert m.T_loss == 22.0 and info["fixed_parameters"] == {"T_loss": 22.0}
+    assert info["structure"]["T_loss"] == "fixed" and info["std_errors"]["T_loss"] is None
+    z = _z_scores(m, LOSS_TRUTH)
+    # 7 free parameters within 4 SE (measured |z| <= 1.6); a known T_loss makes ell about 2x sharper
+    # (measured SE 6.9e-5 against 1.3e-4 with T_loss free)
+    assert len(z) == 7 and max(abs(v) for v in z.values()) < 4.0, z
+    assert info["std_errors"]["ell"] < 0.7 * loss_comparison.full.fit_info["std_errors"]["ell"]
+    # nested in the free-T_loss fit by the interior restriction T_loss = 22: a plain chi2(1) test (no
+    # boundary), and T_loss = 22 is the truth, so no rejection (measured LR 0.40, p = 0.53; the Wald z of
+    # T_loss, 0.66, squared is 0.43)
+    t = likelihood_ratio_test(m, loss_comparison.full, loss_experiments)
+    assert t.df == 1 and not t.boundary and t.extra_parameters == ("T_loss",)
+    assert t.p_value == t.p_value_chi2 and t.p_value > 0.05
+    # the paper's model against ell alone: one parameter on its boundary, 1/2 chi2_0 + 1/2 chi2_1
+    t = likelihood_ratio_test(loss_comparison.restricted, m, loss_experiments)
+    assert t.df == 1 and t.boundary and t.p_value == pytest.approx(0.5 * t.p_value_chi2, rel=1e-12)
+
+
+def test_likelihood_ratio_test_rejects_the_paper_model_on_data_with_a_loss(loss_comparison):
+    t = loss_comparison.test
+    assert t.df == 2 and t.boundary and t.extra_parameters == ("ell", "T_loss")
+    assert t.statistic == pytest.approx(2 * (t.log_likelihood_full - t.log_likelihood_restricted), rel=1e-12)
+    # measured LR 521 (a loss of ~0.06 K per step at 50 degC is plain in 4000 samples): p = 4e-114
+    assert t.statistic > 100 and t.p_value < 1e-20 and t.rejects(0.001)
+    # 1/2 chi2_1 + 1/2 chi2_2 lies below chi2_2 (the boundary makes the plain test conservative)
+    assert t.p_value <= t.p_value_chi2
+    assert t.aic_full == pytest.approx(2 * 8 - 2 * t.log_likelihood_full)
+    assert t.aic_restricted == pytest.approx(2 * 6 - 2 * t.log_likelihood_restricted)
+    assert loss_comparison.aic_prefers_loss and t.n_samples == 2 * (2000 - BURN_IN_ROWS)
+
+
+BURN_IN_ROWS = 10  # the default burn-in of fit_mle
+
+
+def test_likelihood_ratio_test_keeps_its_nominal_level_without_a_loss():
+    """Data from the paper's model: the LR test of the loss term rejects at about its nominal rate.
+
+    Under the null ell = 0 lies on the edge of ell >= 0 while d = ell T_loss is interior, so the statistic
+    follows 1/2 chi2_1 + 1/2 chi2_2 (Self & Liang 1987): ell ends on its edge about half of the time, and the
+    p-values of that law are uniform. 30 records of 600 samples (about 30 s: two fits each).
+    """
+    p, edge = [], 0
+    for i in range(30):
+        df = closed_loop(TRUTH, 600, np.random.default_rng(7000 + i))
+        with warnings.catch_warnings():
+            warnings.simplefilter("ignore", UserWarning)  # edge notes of single short records
+            c = compare_loss_term(df)
+        p.append(c.test.p_value)
+        edge += "ell" in c.full.fit_info["on_edge"]
+    p = np.array(p)
+    # at level 5 %: 1.5 rejections expected; <= 5 fails with probability 0.3 % if the level is exact
+    # (measured 2 of 30; a longer run is in docs/linear_loss.md)
+    assert (p < 0.05).sum() <= 5, np.sort(p)
+    # about half on the edge: binomial(30, 1/2) lies in [8, 22] with probability 0.995 (measured 17)
+    assert 8 <= edge <= 22
+    # uniform p-values: the mixture law is the right one (the plain chi2_2 would pile them up near 1);
+    # measured KS p-value 0.19
+    assert stats.kstest(p, "uniform").pvalue > 0.01
+
+
+def test_heater_only_data_fix_b_c_at_zero():
+    # the paper's model on a unit without cooler: only heating (and the random walk) moves x1
+    truth = LinearModel(a=0.4, b_h=0.8, b_c=0.0, Q=np.diag([0.01, 0.004]), R=0.01)
+    df = heater_only(truth, 1500, np.random.default_rng(3))
+    assert (df["u_cool"] == 0.0).all()
+    with pytest.warns(UserWarning, match="u_cool not excited: b_c fixed at 0"):
+        m = fit_mle(df)
+    info = m.fit_info
+    assert m.b_c == 0.0 and m.absent_inputs == ("u_cool",) and np.array_equal(m.u_max, [1.0, 0.0])
+    assert info["fixed_parameters"] == {"b_c": 0.0} and info["std_errors"]["b_c"] is None
+    assert info["warnings"][0].startswith("u_cool not excited: b_c fixed at 0")
+    assert np.isnan(m.summary().loc["b_c", "std_error"])
+    assert all(v is None for v in info["covariance"][2]) and all(row[2] is None for row in info["covariance"])
+    # five free parameters within 4 SE (measured |z| <= 2.3, q1)
+    z = _z_scores(m, truth)
+    assert set(z) == {"a", "b_h", "q1", "q2", "R"} and max(abs(v) for v in z.values()) < 4.0, z
+
+
+def test_heater_only_unit_with_a_loss_is_identified():
+    rng = np.random.default_rng(5)
+    exps = [heater_only(HEATER_TRUTH, 2000, rng), heater_only(HEATER_TRUTH, 2000, rng)]
+    with pytest.warns(UserWarning, match="u_cool not excited: b_c fixed at 0"):
+        m = fit_mle(exps, loss=True)
+    assert m.b_c == 0.0 and m.fit_info["fixed_parameters"] == {"b_c": 0.0}
+    z = _z_scores(m, HEATER_TRUTH)
+    # seven free parameters within 4 SE (measured: ell -2.6, q1 -2.3, b_h -1.8, T_loss -1.7, the others below
+    # 1.4; over six other seeds the largest |z| was 2.9 and the mean z of every parameter within +-0.7: no
+    # bias, a seed with correlated errors of ell, T_loss and b_h)
+    assert len(z) == 7 and max(abs(v) for v in z.values()) < 4.0, z
+
+
+def test_structures_of_the_model():
+    assert TRUTH.absent_inputs == () and not TRUTH.has_loss and TRUTH.param_names == PARAM_NAMES_6
+    np.testing.assert_array_equal(TRUTH.c, [0.0, 0.0])
+    m = LOSS_TRUTH
+    np.testing.assert_array_equal(m.A, [[1.0 - 0.002, 0.0], [0.4, 0.6]])
+    np.testing.assert_allclose(m.c, [0.002 * 22.0, 0.0], rtol=1e-15)
+    # the loss alone relaxes x1 toward T_loss: (1 - ell) x1 + ell T_loss
+    np.testing.assert_allclose(m.step([60.0, 60.0], [0.0, 0.0]), [60.0 - 0.002 * 38.0, 60.0], rtol=1e-15)
+    assert LinearModel(a=0.4, b_h=0.8, b_c=-0.0, Q=np.eye(2), R=0.01).b_c == 0.0  # -0.0: absent too
+    assert math.copysign(1.0, LinearModel(a=0.4, b_h=0.8, b_c=-0.0, Q=np.eye(2), R=0.01).b_c) == 1.0
+
+
+PARAM_NAMES_6 = ("a", "b_h", "b_c", "q1", "q2", "R")
+
+
+def test_loss_model_likelihood_equals_brute_force_and_filterpy():
+    """The affine term in the likelihood, the filterpy filter, simulate, python-control and CasADi."""
+    m = LOSS_TRUTH
+    df = open_loop_record(m, 25, np.random.default_rng(4))
+    u = df[["u_heat", "u_cool"]].to_numpy()
+    m0, P0 = np.array([44.0, 44.5]), np.array([[4.0, 0.5], [0.5, 1.0]])
+    mean, cov = stacked_output_gaussian(m, u, m0, P0)
+    # the constant c enters the mean like an input: sum_{j<k} C A^(k-1-j) c
+    mean = mean + [sum((m.C @ np.linalg.matrix_power(m.A, k - 1 - j) @ m.c).item() for j in range(k))
+                   for k in range(len(u))]
+    brute = multivariate_normal(mean, cov).logpdf(df["T_feed"].to_numpy())
+    # exact formulas both: 1e-8 on |log L| ~ 10 (round-off)
+    assert m.log_likelihood(df, burn_in=0, x0=m0, P0=P0) == pytest.approx(brute, rel=0, abs=1e-8)
+    inn = m.innovations(df)[0]
+    kf = m.kalman_filter(df["T_feed"].iloc[0])
+    e = []
+    for k in range(len(df)):
+        kf.update(df["T_feed"].iloc[k])
+        e.append(kf.y.item())
+        kf.predict(u=u[k])  # adds c
+    np.testing.assert_allclose(e, inn.e, rtol=0, atol=1e-10)  # the same operations: round-off only
+    np.testing.assert_array_equal(kf.x_prior, kf.x)
+    x, y = m.simulate(u, m0)
+    resp = control.forced_response(m.to_control(), timepts=6.0 * np.arange(len(u)),
+                                   inputs=np.column_stack([u, np.ones(len(u))]).T, initial_state=m0)
+    np.testing.assert_allclose(resp.outputs[0], y, rtol=0, atol=1e-10)  # two libraries: round-off
+    xc = m0
+    for k in range(len(u)):
+        xc = np.array(m.to_casadi()["f"](xc, u[k])).ravel()
+    np.testing.assert_allclose(xc, x[-1], rtol=0, atol=1e-10)
+
+
+def test_loss_and_no_cooler_models_round_trip(tmp_path, loss_comparison):
+    for m in (loss_comparison.full, HEATER_TRUTH, LinearModel(a=0.4, b_h=0.8, b_c=0.0, Q=np.eye(2), R=0.1)):
+        path = m.save(tmp_path / "m.json")
+        obj = json.loads(path.read_text())
+        assert obj["format_version"] == (2 if m.has_loss else 1)
+        assert ("loss" in obj) == m.has_loss and obj.get("absent_inputs", []) == list(m.absent_inputs)
+        back = LinearModel.load(path)
+        np.testing.assert_array_equal(back.params, m.params)
+        assert back.fit_info == m.fit_info and back.has_loss == m.has_loss
+        assert back.save(tmp_path / "again.json").read_bytes() == path.read_bytes()
+
+
+@pytest.mark.parametrize("change, match", [
+    ({"ell": 0.01}, r"field 'ell': a heat-loss rate needs the loss temperature T_loss"),
+    ({"ell": -0.01, "T_loss": 20.0}, r"field 'ell': the heat-loss rate must satisfy 0 <= ell < a = 0\.4"),
+    ({"ell": 0.4, "T_loss": 20.0}, r"field 'ell': .*\(ell >= a swaps the roles of the two poles\)"),
+    ({"ell": 0.01, "T_loss": np.nan}, r"field 'T_loss': expected a finite number"),
+    ({"ell": "0.01", "T_loss": 20.0}, r"field 'ell': expected a finite number"),
+    ({"b_c": 1e-300}, r"field 'b_c': cooling must lower the temperature \(b_c < 0\), or be absent"),
+])
+def test_constructor_validates_the_optional_structures(change, match):
+    kw = {"a": 0.4, "b_h": 0.8, "b_c": -2.0, "Q": np.eye(2), "R": 0.01, **change}
+    with pytest.raises(ValueError, match=match):
+        LinearModel(**kw)
+
+
+@pytest.mark.parametrize("model, changes, match", [
+    (LOSS_TRUTH, {"format_version": 1}, r"field 'loss': format_version 1 has no loss term"),
+    (LOSS_TRUTH, {"loss": KeyError}, r"field 'loss': format_version 2 requires the 'loss' object"),
+    (LOSS_TRUTH, {"loss": {"ell": 0.002}}, r"field 'loss': expected an object with 'ell' and 'T_loss'"),
+    (LOSS_TRUTH, {"loss": {"ell": 0.002, "T_loss": None}}, r"field 'T_loss': expected a finite number"),
+    (LOSS_TRUTH, {"loss": {"ell": 0.5, "T_loss": 20.0}}, r"field 'ell': the heat-loss rate must satisfy"),
+    (LOSS_TRUTH, {"format_version": True}, r"field 'format_version' is True, expected 1 \(or 2"),
+    (HEATER_TRUTH, {"absent_inputs": []}, r"field 'absent_inputs' is \[\], but b_c = 0\.0 means"),
+    (TRUTH, {"absent_inputs": ["u_cool"]}, r"field 'absent_inputs' is \['u_cool'\], but b_c = -2\.0"),
+])
+def test_load_rejects_inconsistent_structures(tmp_path, model, changes, match):
+    path = model.save(tmp_path / "linear.json")
+    _edit(path, **changes)
+    with pytest.raises(ValueError, match=r"linear\.json: " + match):
+        LinearModel.load(path)
+
+
+@pytest.mark.parametrize("kwargs, match", [
+    ({"loss": 1}, r"fit_mle: loss must be True or False, got 1"),
+    ({"T_loss": 20.0}, r"fit_mle: T_loss = 20\.0 given without loss=True"),
+    ({"loss": True, "T_loss": np.inf}, r"fit_mle: field 'T_loss': expected a finite number"),
+])
+def test_fit_rejects_bad_structure_arguments(kwargs, match):
+    with pytest.raises(ValueError, match=match):
+        fit_mle(_good(), **kwargs)
+
+
+def test_likelihood_ratio_test_rejects_bad_pairs(loss_comparison, loss_experiments):
+    r, f = loss_comparison.restricted, loss_comparison.full
+    with pytest.raises(ValueError, match="restricted must be a LinearModel fitted by fit_mle .*out fit_info"):
+        likelihood_ratio_test(TRUTH, f, loss_experiments)
+    with pytest.raises(ValueError, match="full must be a LinearModel fitted by fit_mle .*got str"):
+        likelihood_ratio_test(r, "model", loss_experiments)
+    with pytest.raises(ValueError, match="not nested: the free parameters of restricted .* proper subset"):
+        likelihood_ratio_test(f, r, loss_experiments)
+    with pytest.raises(ValueError, match=r"burn_in differs \(restricted 10, full 20\)"):
+        likelihood_ratio_test(r, dataclasses.replace(f, burn_in=20), loss_experiments)
+    with pytest.raises(ValueError, match="restricted was fitted on 3980 samples, these experiments have 19"):
+        likelihood_ratio_test(r, f, loss_experiments[0])
+    # not the maximum: a loss model moved away from its optimum, below the paper's model
+    worse = dataclasses.replace(f, ell=0.02)
+    with pytest.raises(ValueError, match=r"log L of full .* is below that of restricted .*initial=restrict"):
+        likelihood_ratio_test(r, worse, loss_experiments)
+    with pytest.raises(ValueError, match="compare_loss_term: 'loss' is set by compare_loss_term itself"):
+        compare_loss_term(loss_experiments, loss=True)

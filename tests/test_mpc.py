@@ -627,3 +627,125 @@ def test_bad_arguments(lin, nn, mpc_lin):
         EquilibriumSolver(lin, method="newton")
     with pytest.raises(ValueError, match="direction must be"):
         largest_feasible_step(mpc_lin, 40.0, 0)
+
+
+# --------------------------------------- beyond the paper: an absent cooler and the heat-loss term (eq. 4)
+@pytest.fixture(scope="module")
+def loss_lin() -> LinearModel:
+    """``lin`` with a heat loss toward 22 degC, time constant 50 min (ell = 0.002 per 6 s step)."""
+    return LinearModel(a=0.4, b_h=0.7, b_c=-2.0, Q=np.diag([1e-3, 1e-3]), R=0.01, ell=0.002, T_loss=22.0)
+
+
+@pytest.mark.parametrize("r", [50.0, 15.0, 22.01, 600.0, -700.0])
+def test_loss_equilibrium_closed_form_and_full_nlp_agree(loss_lin, r):
+    m, lam = loss_lin, 50.0
+    eq = EquilibriumSolver(m).solve(r)
+    T = eq.y
+    if r > 22.0 + lam * m.ell / (2 * m.b_h):  # heating holds it: T = r - lam ell / (2 b_h), the offset
+        T_expected = min(r - lam * m.ell / (2 * m.b_h), 22.0 + m.b_h / m.ell)  # T_max = 372 degC
+        u_expected = [m.ell * (T - 22.0) / m.b_h, 0.0]
+    elif r < 22.0 - lam * m.ell / (2 * -m.b_c):  # cooling holds it, offset toward T_loss
+        T_expected = max(r + lam * m.ell / (2 * -m.b_c), 22.0 + m.b_c / m.ell)  # T_min = -978 degC
+        u_expected = [0.0, m.ell * (T - 22.0) / m.b_c]
+    else:  # close to T_loss: the loss alone holds T_loss, no input
+        T_expected, u_expected = 22.0, [0.0, 0.0]
+    # closed forms evaluated in another order: round-off (1e-12 K, 1e-14 in u)
+    assert T == pytest.approx(T_expected, abs=1e-12) and eq.method == "analytic"
+    np.testing.assert_allclose(eq.u, u_expected, rtol=0, atol=1e-14)
+    np.testing.assert_array_equal(eq.x, [T, T])
+    assert eq.residual <= 1e-12 and eq.reachable == (r != 600.0)
+    assert eq.gap == (pytest.approx(600.0 - 372.0) if r == 600.0 else 0.0)
+    nlp = EquilibriumSolver(m, method="nlp").solve(r)
+    # IPOPT at tol 1e-12 on the full-state problem: 1e-6 K / 1e-6 are far above its accuracy
+    np.testing.assert_allclose(nlp.x, eq.x, atol=1e-6)
+    np.testing.assert_allclose(nlp.u, eq.u, atol=1e-6)
+    assert nlp.cost == pytest.approx(eq.cost, rel=1e-8, abs=1e-8)
+    if r == 600.0:
+        with pytest.raises(Unreachable, match="r = 600 degC is not reachable"):
+            equilibrium(m, r)
+
+
+def affine_condensed_qp(m: LinearModel, x0: np.ndarray, r: float, x_eq: np.ndarray, Np: int,
+                        lam: float = 50.0):
+    """:func:`condensed_qp` with the constant c of the loss: x_i = A^i x0 + sum_{j<i} A^(i-1-j) (B u_j + c),
+    and the terminal equality x_Np = x_eq."""
+    A, B, C, c = m.A, m.B, m.C, m.c
+    Ap = [np.linalg.matrix_power(A, i) for i in range(Np + 1)]
+    F = np.vstack([C @ Ap[i] for i in range(Np)])
+    h = np.array([sum((C @ Ap[i - 1 - j] @ c).item() for j in range(i)) for i in range(Np)])
+    G = np.zeros((Np, 2 * Np))
+    for i in range(Np):
+        for j in range(i):
+            G[i, 2 * j:2 * j + 2] = (C @ Ap[i - 1 - j] @ B).ravel()
+    T = np.hstack([Ap[Np - 1 - j] @ B for j in range(Np)])
+    e = F @ x0 + h - r
+    b = x_eq - Ap[Np] @ x0 - sum(Ap[Np - 1 - j] @ c for j in range(Np))
+    return 2.0 * G.T @ G, 2.0 * G.T @ e + lam, T, b, float(e @ e)
+
+
+def test_loss_mpc_condensed_and_multiple_shooting_match_an_independent_qp(loss_lin):
+    """The constant of the loss in both formulations of eq. (16): the same plan as HiGHS on a QP by hand."""
+    for x0, r in ((np.array([41.0, 40.0]), 46.0), (np.array([30.0, 31.0]), 25.0)):
+        eq = EquilibriumSolver(loss_lin).solve(r)
+        H, g, T, b, c0 = affine_condensed_qp(loss_lin, x0, r, eq.x, NP)
+        qp = ca.conic("qp", "highs", {"h": ca.DM(H).sparsity(), "a": ca.DM(T).sparsity()},
+                      {"highs": {"output_flag": False}, "error_on_fail": True})
+        ref = qp(h=H, g=g, a=T, lba=b, uba=b, lbx=0.0, ubx=1.0)
+        u_ref, J_ref = np.array(ref["x"]).ravel(), float(ref["cost"]) + c0
+        for form in ("lifted", "multiple_shooting"):
+            sol = MPC(loss_lin, formulation=form, terminal="hard", tol=1e-10).solve(x0, r)
+            assert sol.success
+            # 1e-6: the required agreement, as in the paper-model test (active set vs interior point)
+            assert sol.objective == pytest.approx(J_ref, rel=1e-6, abs=1e-6)
+            np.testing.assert_allclose(sol.u_plan.ravel(), u_ref, atol=1e-6)
+            _, x = rollout_lin(loss_lin, x0, sol.u_plan)
+            np.testing.assert_allclose(x[-1], eq.x, atol=1e-6)
+
+
+@pytest.mark.parametrize("formulation", ["lifted", "multiple_shooting"])
+def test_loss_mpc_holds_the_economic_steady_state(loss_lin, formulation):
+    """Closed loop on the loss model (no noise, its Kalman filter): u settles at ell (T - T_loss) / b_h."""
+    m, r = loss_lin, 50.0
+    mpc = MPC(m, formulation=formulation)
+    est = mpc.make_estimator()
+    x, u = np.array([40.0, 40.0]), (0.0, 0.0)
+    for _ in range(150):  # 15 min: the step of 10 K takes about 5
+        u = mpc.step(est.step(m.output(x), u), r)
+        x = m.step(x, u)
+    T = r - 50.0 * m.ell / (2 * m.b_h)  # the equilibrium of eq. (15): 49.93 degC
+    assert mpc.event == "" and mpc.info["y_eq"] == pytest.approx(T, abs=1e-12)
+    # at rest at the equilibrium (IPOPT tol 1e-8; 1e-6 K and 1e-6 in u are far above the loop's error, and
+    # a missing constant would leave u = 0 and the temperature falling by 0.06 K per step)
+    np.testing.assert_allclose(x, [T, T], atol=1e-6)
+    assert u[0] == pytest.approx(m.ell * (T - m.T_loss) / m.b_h, abs=1e-6)  # 0.0798
+    assert u[1] == 0.0  # snapped (below INPUT_SNAP)
+
+
+def test_mpc_without_cooler_never_cools():
+    """b_c = 0: the OCP bounds u_cool by 0, the equilibrium uses no cooling, the plan never cools."""
+    hot = LinearModel(a=0.4, b_h=0.7, b_c=0.0, Q=np.diag([1e-3, 1e-3]), R=0.01)
+    hot_loss = LinearModel(a=0.4, b_h=0.7, b_c=0.0, Q=np.diag([1e-3, 1e-3]), R=0.01, ell=0.002, T_loss=22.0)
+    for model in (hot, hot_loss):
+        for form in ("lifted", "multiple_shooting"):
+            mpc = MPC(model, formulation=form)
+            _, ubx = mpc.ocp.bounds(False, mpc.equilibrium(45.0))
+            np.testing.assert_array_equal(mpc.ocp.V.get(ubx, "U")[1], 0.0)
+            # from 10 K above the reference: with a cooler the MPC would cool at full power
+            sol = mpc.solve(np.array([55.0, 55.0]), 45.0)
+            assert sol.success and np.all(sol.u_plan[:, 1] == 0.0)
+    est, mpc = KalmanEstimator(hot_loss), MPC(hot_loss)
+    x, u, cool = np.array([40.0, 40.0]), (0.0, 0.0), []
+    for k in range(200):  # up to 50 degC, then down to 35 (the loss alone cools), then below T_loss
+        r = 50.0 if k < 60 else 35.0 if k < 150 else 15.0
+        u = mpc.step(est.step(hot_loss.output(x), u), r)
+        x = hot_loss.step(x, u)
+        cool.append(u[1])
+    assert np.all(np.array(cool) == 0.0)
+    # below T_loss no steady state without cooling: the nearest one is T_loss itself, with no input
+    eq = mpc.equilibrium(15.0)
+    assert not eq.reachable and eq.y == 22.0 and eq.gap == pytest.approx(7.0) and np.all(eq.u == 0.0)
+    assert "unreachable_reference" in mpc.event
+    # and the paper's model without cooler: any temperature is a steady state at u = 0, as with one
+    x_eq, u_eq, y_eq = equilibrium(hot, 45.0)
+    np.testing.assert_array_equal(u_eq, [0.0, 0.0])
+    assert y_eq == 45.0

@@ -546,3 +546,29 @@ def test_both_model_loaders_say_the_same_for_a_missing_file(tmp_path):
     for load in (NNARX.load, LinearModel.load):
         with pytest.raises(ValueError, match=r"missing\.json: no such model file"):
             load(tmp_path / "missing.json")
+
+
+def test_an_input_zero_in_all_data_is_absent_and_the_mpc_keeps_it_at_zero(tmp_path):
+    """A heater-only unit's data: u_cool = 0 in every row. fit_scaling records it as absent (with
+    input_bounds too: the bounds do not make it present), u_max is 0 for it, the record survives the file,
+    and the NN-MPC's plans never cool, even from above the target (the heater can only stop)."""
+    from tcu_lib.control import MPC
+
+    df = simulate_test_system(300, np.random.default_rng(0)).assign(u_cool=0.0)
+    m = NNARX(N=2, hidden=3, seed=0).fit_scaling([df], input_bounds=(0.0, 1.0))
+    assert m.absent_inputs == ("u_cool",) and m.u_max.tolist() == [1.0, 0.0]
+    assert NNARX(N=2, hidden=3, seed=0).fit_scaling([simulate_test_system(300, np.random.default_rng(0))]
+                                                     ).absent_inputs == ()
+    path = m.save(tmp_path / "nn.json")
+    assert NNARX.load(path).absent_inputs == ("u_cool",)
+    doc = json.loads(path.read_text())
+    doc["scaling"]["absent_inputs"] = ["u_steam"]
+    path.write_text(json.dumps(doc))
+    with pytest.raises(ValueError, match=r"field 'scaling\.absent_inputs' must be a list of input names"):
+        NNARX.load(path)
+    mpc = MPC(m, horizon=10)
+    y = float(df.T_feed.iloc[50])
+    x = np.array([y, 0.0, 0.0, y, 0.0, 0.0])  # N = 2 window at rest
+    sol = mpc.solve(x, y - 5.0)
+    assert np.max(np.abs(sol.u_plan[:, 1])) < 1e-12  # the bounds [0, 0], up to IPOPT's round-off
+    assert mpc.step(x, y - 5.0)[1] == 0.0  # the applied input: snapped onto the bound

@@ -67,5 +67,5 @@ def test_bad_arguments(models):
         noise.hold_energy(mpc, T_HOLD, SEED, duration_s=600.0, settle_s=600.0)
     with pytest.raises(ValueError, match="hold_energy: duration_s"):
         noise.hold_energy(mpc, T_HOLD, SEED, duration_s=-1.0)
-    with pytest.raises(ValueError, match="hold_energy: unknown plant variant 'glycol'"):
+    with pytest.raises(ValueError, match="unknown plant variant 'glycol'"):
         noise.hold_energy(mpc, T_HOLD, SEED, variant="glycol")

@@ -383,3 +383,17 @@ def test_outputs_in_bounds_and_never_heat_and_cool(Kp, Ki, ry):
         if pi.event == "pi:saturated":
             # anti-windup: a saturated step never moves the sum in the direction of the saturation
             assert (pi.integral - S_before) * pi.info["u_pi"] <= 0.0
+
+
+def test_heater_only_pi_never_cools_and_does_not_wind_up_below_zero():
+    """Without a cooler eq. (3) projects onto [0, 1]. y = 55 > r = 50: e = -5, the candidate
+    0.1 * -5 + 0.01 * -5 = -0.55 is below the lower bound 0 and the error pushes further down, so the sum
+    stays 0 (frozen) and the output is (0, 0), flagged as saturated; the same PI with a cooler cools 0.55.
+    Back at y = 49 (e = +1) the sum integrates at once: u = 0.1 + 0.01 = 0.11."""
+    pi = PIController(Kp=0.1, Ki=0.01, cooler=False)
+    assert pi.step(55.0, 50.0) == (0.0, 0.0) and pi.integral == 0.0 and pi.event == "pi:saturated"
+    assert PIController(Kp=0.1, Ki=0.01).step(55.0, 50.0) == (0.0, pytest.approx(0.55))
+    assert pi.step(49.0, 50.0) == (pytest.approx(0.11), 0.0) and pi.integral == 1.0
+    assert repr(pi) == "PIController(Kp=0.1, Ki=0.01, dt=1.0, cooler=False)"
+    with pytest.raises(ValueError, match="PIController: cooler must be True or False, got 'no'"):
+        PIController(Kp=0.1, Ki=0.01, cooler="no")

@@ -2,8 +2,10 @@
 
 from __future__ import annotations
 
+import contextlib
 import dataclasses
 import math
+from unittest import mock
 
 import numpy as np
 import pytest
@@ -13,12 +15,14 @@ from hypothesis import given, settings
 from hypothesis import strategies as st
 
 from tcu_lib.plant import (
+    HEATER_ONLY,
     LONG_CIRCUIT,
     OIL,
     VARIANTS,
     WATER,
     TCUParams,
     TCUPlant,
+    balances,
     cooler_conductance,
     counterflow_effectiveness,
     describe,
@@ -513,3 +517,222 @@ def test_bad_parameters_raise():
         counterflow_effectiveness(-1.0, 0.5)
     with pytest.raises(ValueError, match=r"below the full-cooling steady state"):
         steady_duty(WATER, 5.0)
+
+
+# ---- every variant: steady states, duties, cooler effectiveness, short runs ------------------------------
+
+#: Setpoint range of each variant [degC]: the study's 30-80 degC for the water units, 40-140 degC for the oil
+#: unit (docs/plant.md §3), and for the heater-only unit from just above its idle temperature (30.3 degC,
+#: the lowest it can hold) to 80 degC.
+OPERATING = {"water": (30.0, 80.0), "long_circuit": (30.0, 80.0), "oil": (40.0, 140.0),
+             "heater_only": (31.0, 80.0)}
+
+
+@contextlib.contextmanager
+def effectiveness_calls():
+    """Record ``(NTU, C_r, eps)`` of every call of counterflow_effectiveness while the block runs.
+
+    The cooler conductance (steady-state helpers and both integrators) looks the function up in
+    :mod:`tcu_lib.plant.balances` at each call, so patching it there sees every cooler state.
+    """
+    calls: list[tuple[float, float, float]] = []
+    original = balances.counterflow_effectiveness
+
+    def spy(NTU: float, C_r: float) -> float:
+        eps = original(NTU, C_r)
+        calls.append((NTU, C_r, eps))
+        return eps
+
+    with mock.patch.object(balances, "counterflow_effectiveness", spy):
+        yield calls
+
+
+def assert_valid_effectiveness(calls, p: TCUParams) -> None:
+    """Every recorded cooler state had NTU >= 0, C_r in [0, 1] and eps in [0, 1]; none without a cooler."""
+    if not p.cooler:
+        assert calls == []
+        return
+    a = np.array(calls, dtype=float)
+    assert a.shape[0] > 0 and np.all(np.isfinite(a))
+    NTU, C_r, eps = a.T
+    assert NTU.min() >= 0.0
+    assert C_r.min() >= 0.0 and C_r.max() <= 1.0
+    assert eps.min() >= 0.0 and eps.max() <= 1.0
+
+
+def test_operating_ranges_cover_every_variant():
+    assert set(OPERATING) == set(VARIANTS)
+    for name, (lo, hi) in OPERATING.items():
+        p = VARIANTS[name]
+        lowest = steady_state_temperature(p, 0, 1 if p.cooler else 0)["T_feed_true"]
+        highest = steady_state_temperature(p, 1, 0)["T_feed_true"]
+        assert lowest < lo and hi < min(highest, p.T_max), name     # the unit can hold its whole range
+
+
+@pytest.mark.parametrize("name", list(VARIANTS))
+def test_steady_states_on_a_duty_grid(name):
+    # Every duty pair of a grid over [0, 1]^2, corners included: heater_on = 1 with the cooler off is the
+    # steady state far above T_max (~550 degC) whose bracket search crashed the oil unit: the root finder's
+    # trial temperatures went beyond 1443.6 degC, where the oil's density law gives rho < 0, so m_dot,
+    # C_min, NTU and C_r turned negative. The power balance of each steady state closes to the root finder's
+    # tolerance (1e-12 K on T_c, i.e. ~1e-9 W of 1e4 W); 1e-9 relative.
+    p = VARIANTS[name]
+    grid = np.linspace(0.0, 1.0, 6)
+    T = np.empty((6, 3))
+    with effectiveness_calls() as calls:
+        for i, u_h in enumerate(grid):
+            for j, u_c in enumerate((0.0, 0.5, 1.0)):
+                ss = steady_state_temperature(p, float(u_h), u_c)
+                assert all(math.isfinite(v) for v in ss.values())
+                assert ss["P_heat"] + ss["P_pump"] == pytest.approx(ss["Q_cool"] + ss["losses"], rel=1e-9)
+                assert ss["Q_cool"] >= 0.0
+                T[i, j] = ss["T_feed_true"]
+    assert_valid_effectiveness(calls, p)
+    assert np.all(np.diff(T, axis=0) > 0.0)                 # more heat, warmer
+    if p.cooler:
+        assert np.all(np.diff(T, axis=1) < 0.0)             # more cooling, colder
+    else:
+        assert np.all(T == T[:, :1])                         # no cooler: u_c changes nothing, bit for bit
+
+
+def test_oil_steady_state_at_full_heat_stays_in_the_density_range():
+    # The reported crash: steady_state_temperature(OIL, 1, 0). The energy bound puts the steady cooler outlet
+    # below T_amb + (P_h + P_pump) / UA_tot = 22 + 9400 / 17.85 = 548.6 degC, inside the density law's range.
+    ss = steady_state_temperature(OIL, 1, 0)
+    UA_tot = OIL.UA_unit + OIL.UA_hose * (OIL.L_feed + OIL.L_return)
+    bound = OIL.T_amb + (OIL.P_h + OIL.P_pump) / UA_tot
+    assert OIL.T_max < ss["T_cooler"] < bound < OIL.T_rho_ref + 1.0 / OIL.beta_f
+    assert ss["Q_cool"] == 0.0 and ss["losses"] == pytest.approx(OIL.P_h + OIL.P_pump, rel=1e-9)
+    d = steady_duty(OIL, 100.0)
+    assert d["cool"] == 0.0 and 0.0 < d["heat"] < 1.0
+
+
+@settings(max_examples=40, deadline=None)
+@given(name=st.sampled_from(sorted(VARIANTS)), x=st.floats(0.0, 1.0))
+def test_steady_duty_round_trip(name, x):
+    # steady_duty inverts steady_state_temperature with brentq (xtol 1e-14 on the duty); the feed temperature
+    # moves by at most ~P_h / UA_tot = 500 K (heat) or K (T - T_cw) / UA_tot ~ 1000 K (cool) per unit duty,
+    # so ~2e-11 K, plus twice the inner solve for T_c (1e-12 K + 1e-14 T). Measured <= 8e-12 K; 1e-9 K.
+    p = VARIANTS[name]
+    lo, hi = OPERATING[name]
+    T = lo + x * (hi - lo)
+    with effectiveness_calls() as calls:
+        d = steady_duty(p, T)
+        ss = steady_state_temperature(p, d["heat"], d["cool"])
+    assert_valid_effectiveness(calls, p)
+    assert 0.0 <= d["heat"] <= 1.0 and 0.0 <= d["cool"] <= 1.0
+    assert d["heat"] == 0.0 or d["cool"] == 0.0              # never both
+    assert ss["T_feed_true"] == pytest.approx(T, abs=1e-9)
+    if not p.cooler:
+        assert d["cool"] == 0.0
+
+
+@settings(max_examples=200, deadline=None)
+@given(NTU=st.floats(0.0, 50.0), C_r=st.floats(0.0, 1.0))
+def test_counterflow_effectiveness_is_bounded(NTU, C_r):
+    # 0 <= eps <= 1 for any valid input; more precisely the counter-flow effectiveness falls with C_r from
+    # 1 - exp(-NTU) (C_r = 0, one stream of infinite capacity) to NTU / (1 + NTU) (C_r = 1). Round-off 1e-12.
+    eps = counterflow_effectiveness(NTU, C_r)
+    assert 0.0 <= eps <= 1.0
+    assert NTU / (1.0 + NTU) - 1e-12 <= eps <= 1.0 - math.exp(-NTU) + 1e-12
+
+
+SHORT_RUNS = {"heat": (1, 0), "cool": (0, 1), "idle": (0, 0)}
+
+
+@pytest.mark.parametrize("phase", list(SHORT_RUNS))
+@pytest.mark.parametrize("name", list(VARIANTS))
+def test_short_runs_stay_finite_and_conserve_energy(name, phase):
+    # 300 s from the bottom (heat), top (cool) or middle (idle) of the operating range, noise and drift on.
+    # Energy balance as in test_energy_balance_exact_route (exact route: 1e-9 of the gross throughput) and
+    # test_energy_balance_oil_rk4 (RK4: 1e-8); every cooler state the run visits gives a valid eps-NTU input.
+    p = VARIANTS[name]
+    lo, hi = OPERATING[name]
+    T0 = {"heat": lo, "cool": hi, "idle": 0.5 * (lo + hi)}[phase]
+    with effectiveness_calls() as calls:
+        plant = TCUPlant(p, seed=17, T0=T0)
+        y, truths = run(plant, [SHORT_RUNS[phase]] * 300)
+    assert np.all(np.isfinite(y))
+    temps = np.array([[t[k] for k in TEMPS] for t in truths])
+    assert np.all(np.isfinite(temps))
+    resid, gross = balance_residual(plant.energy)
+    if plant.method == "exact":
+        assert abs(resid) <= 1e-9 * gross + 1e-6
+    else:
+        assert abs(resid) <= 1e-8 * gross
+    assert_valid_effectiveness(calls, p)
+    T_end = truths[-1]["T_feed_true"]
+    if phase == "heat":
+        assert T_end > T0 + 10.0                              # >= 4 K/min for every variant
+    elif phase == "cool":
+        assert T_end < T0 - 0.5                               # passive only for heater_only: ~2 K/min
+    if not p.cooler:
+        assert all(t["Q_cool"] == 0.0 and t["valve"] == 0.0 for t in truths)
+        assert plant.energy["cooler"] == 0.0
+
+
+@pytest.mark.parametrize("method", ["exact", "rk4"])
+def test_heater_only_ignores_the_cooling_command(method):
+    # No valve, no coil: with the same seed and heater commands, u_cool = 1 (or random) gives the very same
+    # bytes as u_cool = 0: measurements, every hidden truth and the energy account.
+    u_h = np.random.default_rng(8).integers(0, 2, size=300)
+    u_c = np.random.default_rng(9).integers(0, 2, size=300)
+    results = []
+    for cool in (np.zeros(300, dtype=int), np.ones(300, dtype=int), u_c):
+        plant = TCUPlant(HEATER_ONLY, seed=21, T0=50.0, method=method)
+        y, truths = run(plant, zip(u_h.tolist(), cool.tolist(), strict=True))
+        results.append((y.tobytes(), truths, plant.energy))
+    assert results[0] == results[1] == results[2]
+    assert all(t["Q_cool"] == 0.0 and t["q_cw"] == 0.0 for t in results[0][1])
+    assert cooler_conductance(HEATER_ONLY, 1377.0, 10.0) == 0.0
+    rates = full_power_rates(HEATER_ONLY, 60.0)
+    assert -2.0 < rates["cool"] < 0.0 < rates["heat"]          # passive cooling only: ~ -1.2 K/min at 60 degC
+
+
+def test_heater_only_cools_down_passively():
+    # Heater off, no cooler: the heat content relaxes to the idle temperature T_amb + P_pump / UA_tot with
+    # tau = C_tot / UA_tot (constant water properties, losses linear in T). The feed temperature differs from
+    # that mean by the small node offsets (measured <= 0.026 K), so 0.05 K; 80 -> 40.7 degC in 40 min.
+    p = HEATER_ONLY.deterministic()
+    UA_tot = p.UA_unit + p.UA_hose * (p.L_feed + p.L_return)
+    tau = heat_capacity_total(p) / UA_tot
+    T_idle = p.T_amb + p.P_pump / UA_tot
+    assert T_idle == pytest.approx(steady_state_temperature(p, 0, 0)["T_feed_true"], abs=0.01)
+    assert 15 * 60 < tau < 35 * 60                             # cools down in reasonable time
+    plant = TCUPlant(p, T0=80.0)
+    _, truths = run(plant, [(0, 1)] * 2400)
+    for k in (600, 1200, 2400):
+        expected = T_idle + (80.0 - T_idle) * math.exp(-k / tau)
+        assert truths[k]["T_feed_true"] == pytest.approx(expected, abs=0.05), k
+    assert truths[-1]["T_feed_true"] < 41.0
+
+
+def test_plant_error_paths_of_the_variants():
+    with pytest.raises(ValueError, match=r"below the idle steady state 30\.33 degC of 'heater_only', which "
+                                         r"has no cooler.*reachable steady feed temperatures: "
+                                         r"\[30\.33, 90\.00\] degC"):
+        steady_duty(HEATER_ONLY, 25.0)
+    with pytest.raises(ValueError, match=r"below the full-cooling steady state 15\.84 degC; reachable steady "
+                                         r"feed temperatures: \[15\.84, 90\.00\] degC"):
+        steady_duty(WATER, 5.0)
+    for bad in (float("nan"), "60", None):
+        with pytest.raises(ValueError, match=r"steady_duty: T_feed must be a finite temperature in degC"):
+            steady_duty(WATER, bad)
+    for bad_C_f in (-1.0, 0.0, float("nan")):
+        with pytest.raises(ValueError, match=r"cooler_conductance: C_f .* must be > 0 W/K, got .* "
+                                             r"for 'water'"):
+            cooler_conductance(WATER, bad_C_f, 10.0)
+    with pytest.raises(ValueError, match=r"NTU >= 0 and 0 <= C_r <= 1, got NTU=1\.0, C_r=1\.5"):
+        counterflow_effectiveness(1.0, 1.5)
+    with pytest.raises(ValueError, match=r"TCUPlant: T0=1500\.0 degC is outside \(-514\.286, 1443\.57\) "
+                                         r"degC, where the density and heat capacity laws of 'oil' are "
+                                         r"positive"):
+        TCUPlant(OIL, T0=1500.0)
+    with pytest.raises(ValueError, match=r"TCUParams\.cooler: expected True or False, got 0"):
+        dataclasses.replace(WATER, cooler=0)
+    # An oil unit with (almost) no losses has no steady state under full heat inside its density range.
+    for UA_unit in (0.0, 2.0):
+        sealed = dataclasses.replace(OIL, UA_unit=UA_unit, UA_hose=0.0)
+        with pytest.raises(ValueError, match=r"no steady state of 'oil' below 1443\.6 degC, where its "
+                                             r"density law .* reaches 0 .*UA_tot=" + f"{UA_unit:g} W/K"):
+            steady_state_temperature(sealed, 1, 0)

@@ -350,9 +350,9 @@ def test_run_closed_loop_rejects_bad_budget_and_delay(kwargs, match):
 # ---- notebook parameters, as passed with `papermill -p` ---------------------------------------------------
 @pytest.mark.notebook
 @pytest.mark.parametrize(("notebook", "bad", "match"), [
-    ("01_data_collection_pi", {"n_train": -1}, r"parameter n_train=-1: expected a positive integer"),
-    ("02_linear_model_mle", {"burn_in": 0}, r"parameter burn_in=0: expected a positive integer"),
-    ("05_experiments", {"horizon": 0}, r"parameter horizon=0: expected a positive integer"),
+    ("01_data_collection_pi", {"n_train": -1}, r"parameter n_train = -1: expected >= 1"),
+    ("02_linear_model_mle", {"burn_in": 0}, r"parameter burn_in = 0: expected >= 1"),
+    ("05_experiments", {"horizon": 0}, r"parameter horizon = 0: expected >= 1"),
 ], ids=["01-n_train", "02-burn_in", "05-horizon"])
 def test_notebook_rejects_an_invalid_parameter(tmp_path, notebook, bad, match):
     nb = paths.ROOT / "notebooks" / f"{notebook}.ipynb"
@@ -364,7 +364,7 @@ def test_notebook_rejects_an_invalid_parameter(tmp_path, notebook, bad, match):
     with pytest.raises(PapermillExecutionError, match=match) as err:
         pm.execute_notebook(str(nb), str(out), parameters=params, kernel_name="python3", cwd=str(paths.ROOT),
                             progress_bar=False, execution_timeout=300)
-    assert err.value.ename == "ValueError" and re.search(match, err.value.evalue), err.value.evalue
+    assert err.value.ename == "ParameterError" and re.search(match, err.value.evalue), err.value.evalue
     # it failed in the validation cell right after the (injected) parameters, before writing anything
     code = [c for c in json.loads(out.read_text())["cells"] if c["cell_type"] == "code"]
     failing = [i for i, c in enumerate(code) if c["metadata"].get("papermill", {}).get("exception")]
@@ -431,7 +431,7 @@ def test_load_dataset_refuses_changed_files_and_a_missing_manifest(tmp_path, pi_
     save_log(pi_logs[0], folder / "train_01.csv")
     text = (folder / "validation.csv").read_text()
     (folder / "validation.csv").write_text(text[: len(text) // 2])
-    with pytest.raises(ValueError, match=r"validation\.csv: SHA-256 differs .*re-run that notebook"):
+    with pytest.raises(ValueError, match=r"validation\.csv: SHA-256 differs .*re-run notebook 01_data_coll"):
         dataset.load_dataset(folder)
     (folder / "manifest.json").unlink()
     with pytest.raises(FileNotFoundError, match=r"manifest\.json not found: run notebook "

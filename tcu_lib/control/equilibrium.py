@@ -44,7 +44,8 @@ class Equilibrium:
     cost : float
         :math:`l(y^{eq}, u^{eq}, r)` [K^2].
     reachable : bool
-        Some u in [0, 1]^2 holds the output exactly at r (gap <= :data:`REACH_TOL`).
+        Some u in [0, 1]^2 holds the output exactly at r (gap <= :data:`REACH_TOL`); u_cool = 0 for a linear
+        model without cooler.
     gap : float
         :math:`\min_{u \in \mathcal U}` |steady output at u - r| [K]; 0 when reachable.
     residual : float
@@ -89,7 +90,21 @@ class EquilibriumSolver:
     * Linear model (eq. 4): :math:`x = f(x, u)` means :math:`b_h u^{heat} + b_c u^{cool} = 0` and
       :math:`x^1 = x^2`, so every temperature is a steady state with u = 0, and the unique minimiser of
       :math:`l \ge 0` is :math:`x^{eq} = [r, r]`, :math:`u^{eq} = 0`, :math:`y^{eq} = r` (cost 0). Returned in
-      closed form (``method="analytic"``); every r is reachable.
+      closed form (``method="analytic"``); every r is reachable. An absent cooler (``b_c = 0``) changes
+      nothing here.
+    * Linear model with the heat loss (:math:`\ell > 0`): a steady state at temperature T needs the net
+      drive :math:`b_h u^{heat} + b_c u^{cool} = \ell (T - T_{loss})`, cheapest with one actuator:
+      :math:`u^{heat} = \ell (T - T_{loss}) / b_h` above :math:`T_{loss}`, :math:`u^{cool} = \ell (T -
+      T_{loss}) / b_c` below. Eq. (15) becomes the convex one-dimensional problem
+
+      .. math::  \min_{T \in [T_{min}, T_{max}]} (T - r)^2 + \lambda \ell \, |T - T_{loss}| /
+                 |b_{h \text{ or } c}|,
+
+      :math:`T_{max} = T_{loss} + b_h / \ell` (full heat), :math:`T_{min} = T_{loss} + b_c / \ell` (full
+      cooling; :math:`T_{loss}` without cooler). Its minimiser is :math:`T = r - \lambda \ell / (2 b_h)`
+      above :math:`T_{loss}` (the economic offset: energy against tracking), :math:`r + \lambda \ell /
+      (2 |b_c|)` below, else :math:`T_{loss}`, clipped into :math:`[T_{min}, T_{max}]`; r is reachable iff
+      it lies in that interval (``method="analytic"``).
     * NNARX (eq. 7): a steady state repeats one block, :math:`x^{eq} = [y; u; \dots; y; u]`, so eq. (15) is
       the 3-variable NLP
 
@@ -154,11 +169,31 @@ class EquilibriumSolver:
             self._reach = ca.nlpsol("eq15_reach", "ipopt", {
                 "x": q, "p": r, "f": q[2], "g": ca.vertcat(q[2] + e, q[2] - e)}, opts)
 
+    def _loss_terms(self) -> tuple[float, float, float, float, float, float] | None:
+        """(ell, T_loss, b_h, b_c, T_min, T_max) of a linear model with a heat loss ell > 0, else None."""
+        mdl = self.m.model
+        if self.m.kind != "linear" or not mdl.has_loss or mdl.ell == 0.0:
+            return None
+        ell, T_loss, b_h, b_c = mdl.ell, mdl.T_loss, mdl.b_h, mdl.b_c
+        # steady temperatures at full heat and at full cooling (no cooler: the loss alone, T_loss)
+        return ell, T_loss, b_h, b_c, T_loss + b_c / ell, T_loss + b_h / ell
+
+    def _holding_input(self, T: float, loss: tuple[float, ...]) -> np.ndarray:
+        """Cheapest input that holds the linear model with heat loss (``loss``: :meth:`_loss_terms`) at T."""
+        ell, T_loss, b_h, b_c = loss[:4]
+        # b_h u_heat + b_c u_cool = ell (T - T_loss): heat above T_loss, cool below
+        u = np.array([ell * (T - T_loss) / b_h, 0.0] if T >= T_loss else [0.0, ell * (T - T_loss) / b_c])
+        return np.clip(u, 0.0, self.m.u_max)  # at T_max: 1 up to round-off
+
     def reach_gap(self, r: float) -> tuple[float, np.ndarray]:
         """:math:`\\min_{u \\in \\mathcal U}` |steady output at u - r| [K] and the minimising u."""
         r = finite(r, "r")
         if self.m.kind == "linear":
-            return 0.0, np.zeros(2)  # u = 0 holds any temperature (eq. 4)
+            loss = self._loss_terms()
+            if loss is None:
+                return 0.0, np.zeros(2)  # u = 0 holds any temperature (eq. 4)
+            T_min, T_max = loss[4], loss[5]
+            return max(T_min - r, r - T_max, 0.0), self._holding_input(min(max(r, T_min), T_max), loss)
         best_t, best_u = math.inf, np.zeros(2)
         for u0 in self.REACH_STARTS:
             t0 = abs(self.m.steady_residual(r, u0))
@@ -187,7 +222,17 @@ class EquilibriumSolver:
         r = finite(r, "r")
         m = self.m
         gap, u_near = self.reach_gap(r)
-        if self.method == "analytic":
+        loss = self._loss_terms()
+        if self.method == "analytic" and loss is not None:
+            ell, T_loss, b_h, b_c, T_min, T_max = loss
+            # min (T - r)^2 + lam ell |T - T_loss| / |b| on [T_min, T_max]: convex, slopes 1/b_h and 1/|b_c|
+            T = r - self.lam * ell / (2.0 * b_h)
+            if T < T_loss:
+                T = r + self.lam * ell / (2.0 * -b_c) if b_c < 0.0 else T_loss
+                T = min(T, T_loss)
+            T = min(max(T, T_min), T_max)
+            x, u = np.array([T, T]), self._holding_input(T, loss)
+        elif self.method == "analytic":
             # eq. (4): x = f(x, u) <=> b_h u_h + b_c u_c = 0 and x1 = x2; l >= 0 vanishes at x = [r, r], u = 0
             x, u = np.array([r, r]), np.zeros(2)
         else:
@@ -197,7 +242,7 @@ class EquilibriumSolver:
                     w0, lbx, ubx = [r, *u0], [-math.inf, 0.0, 0.0], [math.inf, 1.0, 1.0]
                 else:
                     w0 = [*m.x_of(r, u0), *u0]
-                    lbx, ubx = [-math.inf] * m.nx + [0.0, 0.0], [math.inf] * m.nx + [1.0, 1.0]
+                    lbx, ubx = [-math.inf] * m.nx + [0.0, 0.0], [math.inf] * m.nx + [*m.u_max]
                 sol = self._econ(x0=w0, p=r, lbx=lbx, ubx=ubx, lbg=0.0, ubg=0.0)
                 w, f = np.array(sol["x"]).ravel(), float(sol["f"])
                 if self._econ.stats()["success"] and np.all(np.isfinite(w)) and f < best_f - 1e-12:

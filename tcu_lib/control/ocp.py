@@ -14,6 +14,11 @@ The parameters :math:`p = (x, r, x^{eq}, \rho, w)` change from solve to solve. F
   is a *selection* of measured past data and variables (:mod:`tcu_lib.control.lifted`). Linear model: the
   states are eliminated (the condensed QP in the 60 inputs).
 * ``"single_shooting"``: the states eliminated by the recursion, for either model.
+
+A linear model with the heat-loss term has the affine :math:`f(x, u) = A x + B u + c`: every formulation
+builds its constraints or its condensed prediction from f itself, so the constant enters each of them
+(condensed: :math:`\bar x_i = A^i x + \sum_{j<i} A^{i-1-j} (B \bar u_j + c)`; still a QP). An input the model
+marks as absent (``b_c = 0``) gets the upper bound 0 (:attr:`PredictionModel.u_max`).
 """
 
 from __future__ import annotations
@@ -153,7 +158,8 @@ class OCP:
         V = self.V
         lbx = np.full(V.n, -np.inf)
         ubx = np.full(V.n, np.inf)
-        lo, hi = np.zeros((2, self.Np)), np.ones((2, self.Np))  # (16d): u in [0, 1]^2
+        # (16d): u in [0, 1]^2; an absent input (u_max = 0) in [0, 0]
+        lo, hi = np.zeros((2, self.Np)), np.repeat(self.m.u_max[:, None], self.Np, axis=1)
         if self.lifted:
             # input entries of x_Np = x_eq: the last N inputs equal u_eq (bounds lb = ub)
             lo[:, self.Np - self.m.N:] = hi[:, self.Np - self.m.N:] = eq.u[:, None]
@@ -165,7 +171,7 @@ class OCP:
 
     def guess(self, x0: np.ndarray, U: np.ndarray, eq: Equilibrium, hard: bool) -> np.ndarray:
         """Primal guess from an input plan U (Np, 2): the model's rollout from x0 fills the states/outputs."""
-        U = np.clip(np.asarray(U, dtype=float), 0.0, 1.0).copy()
+        U = np.clip(np.asarray(U, dtype=float), 0.0, self.m.u_max).copy()
         if self.lifted:
             U[self.Np - self.m.N:] = eq.u  # the fixed terminal inputs
         X = np.array(self.rollout(x0, U.T))  # (nx, Np): x_1 .. x_Np

@@ -59,6 +59,11 @@ class PredictionModel:
     default_r_range : (float, float)
         References the model can be trusted with: the NNARX's training output range (its scaling; outside it
         the network extrapolates), unbounded for the linear model.
+    u_max : ndarray (2,)
+        Upper bounds of (u_heat, u_cool) in eqs. (15)-(16): 1, or 0 for an input the model marks as absent
+        (a unit without cooling valve: ``b_c = 0`` of :attr:`LinearModel.u_max`, or an input the NNARX never
+        saw act, :attr:`NNARX.u_max`). A linear model with
+        the heat loss needs nothing else here: its f is affine, :math:`f(x, u) = A x + B u + c`.
     """
 
     def __init__(self, model: Any) -> None:
@@ -82,6 +87,7 @@ class PredictionModel:
         self.N: int = model.N if isinstance(model, NNARX) else 0
         self.soft_entries = list(range(self.nx)) if self.kind == "linear" else list(range(0, self.nx, 3))
         self.default_r_range = (-math.inf, math.inf)
+        self.u_max = np.asarray(model.u_max, dtype=float)  # 0 for an input the model holds absent
         if self.kind == "nnarx" and model.scaling_fitted:
             w = self.weights()
             self.default_r_range = (w.y_bias - w.y_scale, w.y_bias + w.y_scale)

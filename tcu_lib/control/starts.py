@@ -40,7 +40,8 @@ def toward_target(ocp: OCP, m: PredictionModel, x: np.ndarray, eq: Equilibrium) 
     """
     Np = ocp.Np
     up = eq.y >= m.y_of(x)
-    U = np.tile(FULL_HEAT if up else FULL_COOL, (Np, 1))
+    # full power toward the target, within the model's input bounds (an absent cooler stays at 0)
+    U = np.tile(np.minimum(FULL_HEAT if up else FULL_COOL, m.u_max), (Np, 1))
     # y_1 .. y_Np of the model under full power
     y = np.array(ocp.outputs(ocp.rollout(x, U.T))).ravel()
     reached = np.flatnonzero((y - eq.y) >= 0) if up else np.flatnonzero((y - eq.y) <= 0)

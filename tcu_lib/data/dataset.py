@@ -9,6 +9,7 @@ which checks the manifest and the hashes and says which notebook to run when som
 
 from __future__ import annotations
 
+import dataclasses
 from dataclasses import dataclass, field
 from pathlib import Path
 
@@ -19,7 +20,7 @@ from .. import io
 from ..loop.pi import PIController
 from ..loop.references import Steps, random_steps
 from ..loop.simulate import run_closed_loop
-from ..plant import VARIANTS, TCUPlant
+from ..plant import VARIANTS, TCUParams, TCUPlant
 from .logs import load_log, save_log
 
 MANIFEST = "manifest.json"
@@ -62,9 +63,46 @@ def identification_references(seed: int, n_train: int, train_duration_s: int, va
     return refs[:n_train], refs[n_train]
 
 
+def unit_params(variant: str, overrides: dict | None = None) -> TCUParams:
+    """The simulated unit of a study: the parameters of ``variant`` (:data:`tcu_lib.plant.VARIANTS`) with
+    ``overrides`` (field name -> value) applied and validated like any :class:`TCUParams`.
+
+    Raises
+    ------
+    ValueError
+        An unknown variant or field, or a value :class:`TCUParams` refuses.
+    """
+    if variant not in VARIANTS:
+        raise ValueError(f"unknown plant variant {variant!r}; expected one of {sorted(VARIANTS)}")
+    overrides = dict(overrides or {})
+    fields = {f.name for f in dataclasses.fields(TCUParams)}
+    bad = sorted(set(overrides) - fields)
+    if bad:
+        raise ValueError(f"plant parameter override(s) {bad} of variant {variant!r}: not fields of TCUParams "
+                         f"(see tcu_lib.plant.describe)")
+    return dataclasses.replace(VARIANTS[variant], **overrides) if overrides else VARIANTS[variant]
+
+
+def plant_params(manifest: dict) -> TCUParams:
+    """The simulated unit a data set was collected on, from its manifest (``variant`` and ``overrides``; a
+    manifest without them is of the water unit, as the study's first data sets).
+
+    Raises
+    ------
+    ValueError
+        The data set holds logs of a real unit (:mod:`tcu_lib.byo`): there is no simulated unit to run.
+    """
+    if not simulated(manifest):
+        raise ValueError("the data set holds logs of a real unit (imported by tcu_lib.byo): the closed-loop "
+                         "experiments and fault studies of notebooks 05 and 06 need the simulated unit; run "
+                         "notebooks 02-04 on real logs")
+    return unit_params(manifest.get("variant", "water"), manifest.get("overrides") or None)
+
+
 def collect(variant: str, references: list[Steps], seeds: list[int], Kp: float, Ki: float,
-            progress: bool = False) -> list[pd.DataFrame]:
-    """Run the PI of eqs. (2)-(3) on a fresh plant per experiment; return the 1 s logs.
+            progress: bool = False, overrides: dict | None = None) -> list[pd.DataFrame]:
+    """Run the PI of eqs. (2)-(3) on a fresh plant per experiment (``variant`` with ``overrides``,
+    :func:`unit_params`); return the 1 s logs.
 
     Each experiment starts from the unit at its first reference level (all fluid at that temperature), as a
     TCU that has been holding it; plant noise and drift come from that experiment's seed. The loop's
@@ -72,10 +110,11 @@ def collect(variant: str, references: list[Steps], seeds: list[int], Kp: float, 
     """
     if variant not in VARIANTS:
         raise ValueError(f"collect: unknown plant variant {variant!r}; expected one of {sorted(VARIANTS)}")
+    unit = unit_params(variant, overrides)
     logs = []
     for i, (ref, s) in enumerate(zip(references, seeds, strict=True)):
-        plant = TCUPlant(VARIANTS[variant], seed=s, T0=ref.levels[0])
-        pi = PIController(Kp=Kp, Ki=Ki)
+        plant = TCUPlant(unit, seed=s, T0=ref.levels[0])
+        pi = PIController(Kp=Kp, Ki=Ki, cooler=unit.cooler)  # a unit without a cooler is never asked to cool
         log = run_closed_loop(plant, pi, ref, int(ref.duration), budget_s=None, progress=progress)
         # identification data come from an undisturbed PI run: no fallback may have happened, and the
         # all-zero code column is not stored (the event column keeps the PI's own notes)
@@ -88,10 +127,12 @@ def collect(variant: str, references: list[Steps], seeds: list[int], Kp: float, 
 
 
 def save_dataset(folder: str | Path, train: list[pd.DataFrame], validation: pd.DataFrame,
-                 metadata: dict) -> Path:
+                 metadata: dict, producer: str = PRODUCER, log_period_s: float = 1.0) -> Path:
     """Write the experiments as ``train_NN.csv`` and ``validation.csv`` plus ``manifest.json`` (atomically).
 
-    The manifest is written last, so a folder whose manifest matches its files is complete.
+    The manifest is written last, so a folder whose manifest matches its files is complete. It records who
+    wrote the data set (``producer``: notebook 01 for simulated data, :mod:`tcu_lib.byo` for imported logs;
+    :func:`load_dataset`'s messages name it) and the logs' period.
     """
     folder = Path(folder)
     entries = []
@@ -103,12 +144,20 @@ def save_dataset(folder: str | Path, train: list[pd.DataFrame], validation: pd.D
         path = save_log(df, folder / name)
         experiments.append({"role": role, "file": name, "sha256": io.sha256_file(path),
                             "duration_s": int(len(df))})
-    manifest = {"producer": PRODUCER, "experiments": experiments, **metadata}
+    manifest = {"producer": producer, "log_period_s": float(log_period_s), "experiments": experiments,
+                **metadata}
     return io.write_json(folder / MANIFEST, manifest)
 
 
+def simulated(manifest: dict) -> bool:
+    """True for a data set of the simulator (notebook 01), False for imported logs of a real unit."""
+    return manifest.get("source", "simulator") == "simulator"
+
+
 def load_dataset(folder: str | Path) -> Dataset:
-    """Load and verify the data set written by notebook 01.
+    """Load and verify the data set written by notebook 01 (or imported by :mod:`tcu_lib.byo`).
+
+    The logs are validated at the period the manifest records (``log_period_s``, 1 s for the study's).
 
     Raises
     ------
@@ -130,25 +179,32 @@ def load_dataset(folder: str | Path) -> Dataset:
         entries = manifest["experiments"]
     except (json.JSONDecodeError, KeyError, TypeError) as exc:
         raise ValueError(f"{mpath}: corrupt manifest ({exc}); re-run notebook {PRODUCER}") from None
+    producer = manifest.get("producer", PRODUCER)
+    period = float(manifest.get("log_period_s", 1.0))
     train: dict[str, pd.DataFrame] = {}
     val: dict[str, pd.DataFrame] = {}
     for i, e in enumerate(entries):
         if not (isinstance(e, dict) and {"file", "sha256", "role"} <= e.keys()):
             raise ValueError(f"{mpath}: experiment entry {i} lacks 'file', 'sha256' or 'role'; re-run "
-                             f"notebook {PRODUCER}")
+                             f"{_who(producer)}")
         if e["role"] not in ROLES:
             raise ValueError(f"{mpath}: experiment entry {i} ({e['file']!r}) has role {e['role']!r}; "
                              f"expected one of {ROLES}")
         path = folder / e["file"]
         if not path.exists():
-            raise FileNotFoundError(f"{path} listed in {mpath} is missing: re-run notebook {PRODUCER}")
+            raise FileNotFoundError(f"{path} listed in {mpath} is missing: re-run {_who(producer)}")
         if io.sha256_file(path) != e["sha256"]:
-            raise ValueError(f"{path}: SHA-256 differs from {mpath} (the file changed after notebook "
-                             f"{PRODUCER} wrote it); re-run that notebook")
-        (train if e["role"] == "train" else val)[path.stem] = load_log(path)  # role checked above
+            raise ValueError(f"{path}: SHA-256 differs from {mpath} (the file changed after {_who(producer)} "
+                             f"wrote it); re-run {_who(producer)}")
+        (train if e["role"] == "train" else val)[path.stem] = load_log(path, period_s=period)  # role checked
     if not train or not val:
         raise ValueError(f"{mpath}: need at least one training and one validation experiment")
     return Dataset(train=train, validation=val, manifest=manifest, folder=folder)
+
+
+def _who(producer: str) -> str:
+    """How a message names the writer of a data set."""
+    return f"notebook {producer}" if producer[:2].isdigit() else producer
 
 
 def summarize(data: Dataset) -> pd.DataFrame:

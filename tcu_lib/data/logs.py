@@ -2,7 +2,9 @@
 
 A *1 s log* is a CSV file with one header row and one data row per Delta t = 1 s (paper Section II): the
 form in which a control engineer brings a real TCU log, and the form the closed-loop simulator writes. Its
-columns are those of :mod:`tcu_lib.data.schema`.
+columns are those of :mod:`tcu_lib.data.schema`. A log at another uniform period (0.5 s, 2 s, ...) is read
+with ``period_s``; ``period_s=None`` accepts any strictly increasing time stamps (a jittered log of a real
+unit, to be put on a uniform grid by :mod:`tcu_lib.data.regrid`).
 
 Validation (:func:`load_log`, :func:`validate_log`, and :func:`save_log` before writing) raises a
 ``ValueError`` that names the file, the column, the row (1-based data row, and the time stamp when it is
@@ -14,7 +16,8 @@ known) of the first problem, and what was expected. It checks:
   may hold NaN (an empty cell: "not recorded at this step", e.g. MPC diagnostics the closed-loop simulator
   logs only at controller ticks) but not inf;
 * ``t`` is strictly increasing in uniform steps of ``period_s`` (tolerance ``1e-6 * period_s``, far
-  below any missing or duplicated sample and above the decimal rounding of a time stamp in a CSV);
+  below any missing or duplicated sample and above the decimal rounding of a time stamp in a CSV); with
+  ``period_s=None`` only strictly increasing;
 * units, by plausible ranges: temperature columns (``T_feed``, ``T_return``, ``r``) within
   ``temperature_range`` = (-30, 200) degC by default. The upper bound 200 degC covers water units (pressurised
   up to about 180 degC, ``docs/plant.md`` section 4); it is chosen so that **every** Kelvin log of a liquid
@@ -22,8 +25,9 @@ known) of the first problem, and what was expected. It checks:
   log of water at 20-100 degC (293-373 K) would pass unnoticed. A Fahrenheit log is caught only if some value
   exceeds the upper bound (above 200 degF = 93 degC with the default): a range check cannot tell 50-180 degF
   from 50-180 degC, so check the unit yourself;
-* analog inputs ``u_heat``, ``u_cool`` within [0, 1] (so percent logs are caught), digital inputs
-  ``ud_heat``, ``ud_cool`` exactly 0 or 1.
+* analog inputs ``u_heat``, ``u_cool`` within [0, 1] (so percent logs are caught, with a hint to convert
+  them by :func:`tcu_lib.data.regrid.to_fractions` or ``input_scale`` of
+  :func:`tcu_lib.data.regrid.load_real_log`), digital inputs ``ud_heat``, ``ud_cool`` exactly 0 or 1.
 
 Extra numeric columns have no known unit and get no range check. A run's identity is the
 SHA-256 of its log file: use :func:`tcu_lib.io.sha256_file`.
@@ -44,23 +48,26 @@ from ..io import write_csv
 from ..paths import resolve
 from .schema import _ABS_ZERO_DEGC, _BY_NAME, REQUIRED, SCHEMA
 
+#: The analog inputs of the schema (fractions in [0, 1]).
+_ANALOG = tuple(c.name for c in SCHEMA if c.kind == "analog")
+
 # ---------------------------------------------------------------------------------------------- loading
 
 
 def load_log(
     path: str | Path,
-    period_s: float = 1.0,
+    period_s: float | None = 1.0,
     temperature_range: tuple[float, float] = (-30.0, 200.0),
 ) -> pd.DataFrame:
-    """Read and validate a 1 s TCU log (CSV).
+    """Read and validate a 1 s TCU log (CSV), or a log at another period.
 
     Parameters
     ----------
     path : str or Path
         The CSV file (comma-separated, UTF-8, one header row). A relative path is relative to the
         repository root (:func:`tcu_lib.paths.resolve`), not to the working directory.
-    period_s : float, default 1.0
-        Expected time step between rows [s].
+    period_s : float or None, default 1.0
+        Expected time step between rows [s]; ``None``: any strictly increasing time stamps.
     temperature_range : (float, float), default (-30, 200)
         Plausible range of the temperature columns [degC] (module docstring: why 200).
 
@@ -76,6 +83,16 @@ def load_log(
         On the first problem found, naming the file, column and row and what was expected (module
         docstring lists the checks). A missing file is also a ``ValueError`` so that one ``except`` covers
         every way a log can be unusable.
+    """
+    df, raw, src = _parse_log(path)
+    return validate_log(df, source=src, period_s=period_s, temperature_range=temperature_range, raw=raw)
+
+
+def _parse_log(path: str | Path) -> tuple[pd.DataFrame, pd.DataFrame, str]:
+    """Read a log CSV without checking its values: (typed columns, cells as text, file name).
+
+    Schema numeric columns are numbers (NaN where a cell is empty or not a number), extra columns numeric
+    when every non-empty cell is a number, else text. :func:`validate_log` checks the rest.
     """
     path = resolve(path)
     src = str(path)
@@ -96,7 +113,7 @@ def load_log(
             df[name] = pd.to_numeric(s.str.strip(), errors="coerce")
         else:
             df[name] = s
-    return validate_log(df, source=src, period_s=period_s, temperature_range=temperature_range, raw=raw)
+    return df, raw, src
 
 
 def _is_numeric_text(s: pd.Series) -> bool:
@@ -157,7 +174,7 @@ def _read_cells(path: Path, src: str) -> pd.DataFrame:
 def validate_log(
     df: pd.DataFrame,
     source: str = "<DataFrame>",
-    period_s: float = 1.0,
+    period_s: float | None = 1.0,
     temperature_range: tuple[float, float] = (-30.0, 200.0),
     raw: pd.DataFrame | None = None,
 ) -> pd.DataFrame:
@@ -169,8 +186,8 @@ def validate_log(
         The log (columns as in the module docstring). Not modified.
     source : str
         Name used in error messages (the file name when called by :func:`load_log`).
-    period_s : float, default 1.0
-        Expected time step [s].
+    period_s : float or None, default 1.0
+        Expected time step [s]; ``None``: any strictly increasing time stamps (a log before regridding).
     temperature_range : (float, float), default (-30, 200)
         Plausible range of the temperature columns [degC].
     raw : pandas.DataFrame, optional
@@ -186,9 +203,10 @@ def validate_log(
     ValueError
         On the first problem, naming ``source``, the column and the row.
     """
-    period_s = float(period_s)
-    if not (math.isfinite(period_s) and period_s > 0):
-        raise ValueError(f"validate_log: period_s must be a finite period > 0 s, got {period_s!r}")
+    if period_s is not None:
+        period_s = float(period_s)
+        if not (math.isfinite(period_s) and period_s > 0):
+            raise ValueError(f"validate_log: period_s must be a finite period > 0 s, got {period_s!r}")
     lo, hi = (float(v) for v in temperature_range)
     if not (math.isfinite(lo) and math.isfinite(hi) and _ABS_ZERO_DEGC < lo < hi):
         raise ValueError(
@@ -201,8 +219,12 @@ def validate_log(
 
     for name in REQUIRED:
         if name not in columns:
+            absent = "" if name not in _ANALOG else (
+                f"; a unit without this actuator (a heater-only unit has no cooling valve): load the log "
+                f"with tcu_lib.data.load_real_log(..., absent_inputs=({name!r},))")
             raise ValueError(
                 f"{src}: column {name!r} is missing from the header row; {_header_hint(name, columns)}"
+                + absent
             )
     if len(df) == 0:
         raise ValueError(f"{src}: column 't': no data rows after the header row; expected at least one row")
@@ -211,8 +233,15 @@ def validate_log(
 
     # --- time stamps first: the other messages quote them
     t = _finite_column(df, "t", src, raw, t=None)
-    uniform_steps(t, period_s, src, row=lambda i: f"data row {i + 1}",
-                  hint=" (a missing or repeated sample?)")
+    if period_s is None:
+        i = _first(np.diff(t) <= 0)
+        if i is not None:
+            raise ValueError(f"{src}: column 't', data row {i + 2}: time stamp {t[i + 1]:.15g} s is not "
+                             f"after the previous one ({t[i]:.15g} s at data row {i + 1}); expected "
+                             "strictly increasing time stamps (a repeated or out-of-order row?)")
+    else:
+        uniform_steps(t, period_s, src, row=lambda i: f"data row {i + 1}",
+                      hint=" (a missing or repeated sample?)")
     out["t"] = t
 
     # --- schema columns, in schema order
@@ -309,7 +338,8 @@ def _check_analog(x, name, src, t) -> None:
         return
     pct = ""
     if x.min() >= 0.0 and x.max() <= 100.0:
-        pct = f"; the column looks like percent (max {x.max():g}): divide by 100"
+        pct = (f"; the column looks like percent (max {x.max():g}): divide by 100 (input_scale=100 of "
+               "tcu_lib.data.load_real_log, or tcu_lib.data.to_fractions)")
     raise ValueError(
         f"{src}: column {name!r}, {_row(i, t)}: value {x[i]:g}; expected an analog input in [0, 1]{pct}"
     )
@@ -330,7 +360,8 @@ def _first(mask: np.ndarray) -> int | None:
 
 def _row(i: int, t: np.ndarray | None) -> str:
     """'data row N (t = T s)' for 0-based index ``i`` (N is 1-based: the first row after the header)."""
-    return f"data row {i + 1}" + (f" (t = {t[i]:g} s)" if t is not None else "")
+    # .15g: the full stamp of a log with absolute (e.g. Unix) time, and still "t = 4 s" for a stamp of 4
+    return f"data row {i + 1}" + (f" (t = {t[i]:.15g} s)" if t is not None else "")
 
 
 def _header_hint(name: str, columns: list[str]) -> str:

@@ -28,6 +28,10 @@ Safe reaction (documented, the same for every controller):
 * A ``gap`` or ``model`` alarm alone does not say which part is wrong (a sensor, the heater, the cooler):
   it raises the event for the operator and changes nothing.
 
+The model check assumes the unit runs where eq. (4) was identified. Driven far outside that range, e.g.
+cooled down to a few kelvin above the cooling water, where the cooler's power fades while eq. (4) keeps a
+constant cooling gain, the readings depart from the prediction without any fault, and the check says so.
+
 Alarms latch: ``stuck`` clears when the reading moves again by more than a quantization step, ``rate`` and
 ``gap`` when the two sensors have agreed for ``clear_s``, ``model`` when the CUSUM has stayed below its limit
 for ``clear_s``. Every alarm that begins or clears is an event (``monitor: ...``), and the log's ``alarm``

@@ -62,6 +62,9 @@ class PIController:
         the integral action per second is ``Ki / dt``; changing ``dt`` without rescaling ``Ki`` changes it.
     dt : float, default 1.0
         Call period [s] (the paper's Delta t = 1 s); stored as :attr:`period_s`. Finite and > 0.
+    cooler : bool, default True
+        The unit has a cooler. Without one (a heater-only unit) eq. (3) projects onto ``[0, 1]``: the output
+        never asks for cooling, and the anti-windup rule treats 0 as the lower bound.
 
     Attributes
     ----------
@@ -109,9 +112,14 @@ class PIController:
     (0.55, 0.0)
     """
 
-    def __init__(self, Kp: float, Ki: float, dt: float = 1.0) -> None:
+    def __init__(self, Kp: float, Ki: float, dt: float = 1.0, cooler: bool = True) -> None:
         self.Kp = _check_gain("Kp", Kp)
         self.Ki = _check_gain("Ki", Ki)
+        if not isinstance(cooler, bool):
+            raise ValueError(f"PIController: cooler must be True or False, got {cooler!r}")
+        self.cooler = cooler
+        #: Lower bound of the projection of eq. (3): -1 (full cooling), or 0 without a cooler.
+        self._low = -1.0 if cooler else 0.0
         dt = float(dt)
         if not (math.isfinite(dt) and dt > 0.0):
             raise ValueError(f"PIController: dt must be a finite period > 0 s, got {dt!r}")
@@ -166,20 +174,21 @@ class PIController:
         # candidate of eq. (2) with the new error included: u = Kp e_k + Ki (S_{k-1} + e_k)
         u_candidate = self.Kp * e + self.Ki * (self.integral + e)
         # anti-windup (class Notes): integrate unless saturated with the error pushing further out
-        if abs(u_candidate) <= 1.0 or e * u_candidate < 0.0:
+        if self._low <= u_candidate <= 1.0 or (u_candidate > 1.0 and e < 0.0) or (
+                u_candidate < self._low and e > 0.0):
             self.integral += e
             u_pi = u_candidate
         else:
             # frozen sum: u = Kp e_k + Ki S_{k-1}
             u_pi = self.Kp * e + self.Ki * self.integral
 
-        # eq. (3): project to [-1, 1]; positive part heats, negative part cools
+        # eq. (3): project to [-1, 1] ([0, 1] without a cooler); positive part heats, negative part cools
         u_heat = min(max(u_pi, 0.0), 1.0)
-        u_cool = min(max(-u_pi, 0.0), 1.0)
+        u_cool = min(max(-u_pi, 0.0), 1.0) if self.cooler else 0.0
 
         self._u_pi = u_pi
         self._u = (u_heat, u_cool)
-        self.event = "pi:saturated" if abs(u_pi) > 1.0 else ""
+        self.event = "pi:saturated" if not self._low <= u_pi <= 1.0 else ""
         self.fallback = Fallback.NONE
         self.info = {"pi_integral": self.integral, "u_pi": u_pi}
         return self._u
@@ -195,7 +204,8 @@ class PIController:
             self.integral = self._integral_before
 
     def __repr__(self) -> str:
-        return f"PIController(Kp={self.Kp!r}, Ki={self.Ki!r}, dt={self.period_s!r})"
+        return (f"PIController(Kp={self.Kp!r}, Ki={self.Ki!r}, dt={self.period_s!r}"
+                + ("" if self.cooler else ", cooler=False") + ")")
 
 
 def _check_gain(name: str, value: float) -> float:

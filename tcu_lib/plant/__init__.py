@@ -26,7 +26,9 @@ sources :math:`S_i` (element and pump heat into the tank, :math:`-\dot Q_{cool}`
 with :math:`h(T)` the fluid's specific enthalpy (for water :math:`h = c\,T`, so the advection term is the
 familiar :math:`C_f (T_{i-1} - T_i)`). Cooling-water temperature and flow, ambient temperature and mains
 voltage drift as Ornstein-Uhlenbeck processes (B5). A safety thermostat on the heater tank cuts the heater
-at ``T_max`` and releases it only below ``T_max - T_hyst`` (B7).
+at ``T_max`` and releases it only below ``T_max - T_hyst`` (B7). Variants (:data:`VARIANTS`): the water
+unit :data:`WATER`, the mineral-oil unit :data:`OIL`, :data:`LONG_CIRCUIT` and the small heater-only unit
+:data:`HEATER_ONLY`, which has no cooler (``TCUParams.cooler`` False, :math:`\dot Q_{cool} \equiv 0`).
 
 Modules: :mod:`~tcu_lib.plant.params` (constants, variants, fluid properties), :mod:`~tcu_lib.plant.balances`
 (closed-form heat balances), :mod:`~tcu_lib.plant.integrators` (exact discretization and RK4),
@@ -44,7 +46,7 @@ from .balances import (
     steady_duty,
     steady_state_temperature,
 )
-from .params import LONG_CIRCUIT, OIL, VARIANTS, WATER, TCUParams, describe
+from .params import HEATER_ONLY, LONG_CIRCUIT, OIL, VARIANTS, WATER, TCUParams, describe
 from .unit import TCUPlant
 
 __all__ = [
@@ -53,6 +55,7 @@ __all__ = [
     "WATER",
     "OIL",
     "LONG_CIRCUIT",
+    "HEATER_ONLY",
     "VARIANTS",
     "counterflow_effectiveness",
     "cooler_conductance",

@@ -15,7 +15,7 @@ import numpy as np
 import scipy.optimize
 
 from ..checks import is_real
-from .params import LITRE, LPM, TCUParams, _c, _h, _rho
+from .params import LITRE, LPM, TCUParams, _c, _fluid_domain, _h, _rho
 
 
 def counterflow_effectiveness(NTU: float, C_r: float) -> float:
@@ -29,9 +29,22 @@ def counterflow_effectiveness(NTU: float, C_r: float) -> float:
     Parameters
     ----------
     NTU : float
-        Number of transfer units, ``UA / C_min`` (>= 0).
+        Number of transfer units, ``UA / C_min`` [-] (>= 0).
     C_r : float
-        Capacity-rate ratio ``C_min / C_max`` in [0, 1].
+        Capacity-rate ratio ``C_min / C_max`` [-] in [0, 1].
+
+    Returns
+    -------
+    float
+        Effectiveness in [0, 1]: the heat flow over the largest possible one, :math:`C_{min}` times the
+        inlet temperature difference. It falls with :math:`C_r` from :math:`1 - e^{-NTU}` to
+        :math:`NTU / (1 + NTU)`.
+
+    Raises
+    ------
+    ValueError
+        If ``NTU < 0`` or ``C_r`` is outside [0, 1] (or NaN): a negative capacity rate upstream, see
+        :func:`cooler_conductance`.
     """
     if NTU < 0 or not 0.0 <= C_r <= 1.0:
         raise ValueError(f"counterflow_effectiveness: need NTU >= 0 and 0 <= C_r <= 1, got NTU={NTU}, "
@@ -46,14 +59,34 @@ def cooler_conductance(params: TCUParams, C_f: float, q_cw: float) -> float:
     """Full-open cooler conductance :math:`K = \\varepsilon C_{min}` [W/K], so that
     :math:`\\dot Q_{cool} = s K (T_{ret} - T_{cw})` (docs/plant.md §2.2).
 
+    The two streams of the coil are the circulating fluid, :math:`C_f = \\dot m\\,c(T_c)` with
+    :math:`\\dot m = \\rho(T_c)\\,q` [kg/s] (volume flow set at the pump inlet, the cooler outlet), and the
+    cooling water, :math:`C_{cw} = \\rho_{cw}\\,q_{cw}\\,c_{cw}` [W/K]. With
+    :math:`C_{min} = \\min(C_f, C_{cw})`, :math:`C_{max} = \\max(C_f, C_{cw})` [W/K], the exchanger has
+    :math:`NTU = UA_{hx} / C_{min} \\ge 0` and :math:`C_r = C_{min} / C_{max} \\in (0, 1]` [-], the inputs
+    :func:`counterflow_effectiveness` needs, as long as both capacity rates are positive. ``C_f`` is
+    positive wherever the fluid's density and heat capacity laws are (docs/plant.md §2.6); a non-positive
+    ``C_f`` means a property was evaluated outside that range and is an error here, not a number to clip.
+
     Parameters
     ----------
     params : TCUParams
+        A unit without a cooler (``params.cooler`` False) has :math:`K = 0` whatever the other arguments.
     C_f : float
-        Capacity rate of the circulating fluid, :math:`\\dot m c` [W/K].
+        Capacity rate of the circulating fluid, :math:`\\dot m c` [W/K], > 0.
     q_cw : float
-        Cooling-water flow [L/min].
+        Cooling-water flow [L/min]; zero or less means no flow, :math:`K = 0`.
+
+    Raises
+    ------
+    ValueError
+        If ``C_f`` is not > 0 (or NaN) for a unit with a cooler.
     """
+    if not params.cooler:
+        return 0.0
+    if not C_f > 0.0:
+        raise ValueError(f"cooler_conductance: C_f (capacity rate m_dot c of the circulating fluid) must be "
+                         f"> 0 W/K, got {C_f!r} for {params.name!r}")
     C_cw = params.rho_cw * q_cw * LPM * params.c_cw
     if C_cw <= 0.0:
         return 0.0
@@ -166,6 +199,21 @@ def steady_state_temperature(params: TCUParams, heater_on: float, cooler_on: flo
     (tank, then each hose cell, each a quadratic in its temperature) and finds the :math:`T_c` that closes
     the cooler balance with a scalar root finder. This route shares no code with the integrators.
 
+    The trial temperatures stay where the fluid model holds. The bracket of :math:`T_c` is widened
+    geometrically from ``max(T_amb, T_cw) + 50`` degC; a widening that would reach the end of the fluid's
+    property laws (for :data:`OIL` the density law gives :math:`\\rho \\le 0` above 1443.6 degC, hence
+    :math:`\\dot m \\le 0` and a negative :math:`C_{min}` in the cooler) is replaced by the energy bound
+
+    .. math::
+
+        T_c < \\max(T_{amb}, T_{cw}) + \\frac{P + P_{pump}}{UA_{tot}} \\quad \\text{[degC]},
+
+    with :math:`P = ` ``heater_on`` :math:`P_h` [W] and :math:`UA_{tot}` [W/K] all losses to ambient: in a
+    steady state above both sink temperatures every node downstream of the tank only loses heat, so the
+    cooler outlet is the coldest node, and the losses, at least :math:`UA_{tot} (T_c - T_{amb})`, cannot
+    exceed the heat input. The bound's residual is checked to have the right sign before it is used.
+    Fluids with constant properties (water) never reach that branch, so their bracket is unchanged.
+
     Parameters
     ----------
     params : TCUParams
@@ -179,7 +227,14 @@ def steady_state_temperature(params: TCUParams, heater_on: float, cooler_on: flo
     dict
         ``T_feed_true``, ``T_return_true``, ``T_heater``, ``T_element``, ``T_cooler`` [degC],
         ``P_heat``, ``Q_cool``, ``losses``, ``P_pump`` [W]. Note that ``heater_on=1`` with the cooler off
-        gives a temperature far above ``T_max`` that the plant never reaches (its interlock cycles).
+        gives a temperature far above ``T_max`` that the plant never reaches (its interlock cycles); for a
+        T-dependent fluid it extrapolates the property laws far beyond the data behind them.
+
+    Raises
+    ------
+    ValueError
+        If an input is outside [0, 1], or no steady state exists inside the fluid's property range (for
+        instance a T-dependent fluid with almost no losses to ambient).
     """
     for nm, v in (("heater_on", heater_on), ("cooler_on", cooler_on)):
         if not (is_real(v) or isinstance(v, bool)) or not 0.0 <= float(v) <= 1.0:
@@ -203,9 +258,20 @@ def steady_state_temperature(params: TCUParams, heater_on: float, cooler_on: flo
         res = m_dot * (_h(p, T_ret) - _h(p, T_c)) - u_c * K * (T_ret - T_cw)
         return res, T, K, m_dot
 
+    T_top = _fluid_domain(p)[1]           # inf for constant properties
     lo = min(T_amb, T_cw) - 1.0
     hi = max(T_amb, T_cw) + 50.0
     for _ in range(60):   # widen the bracket until the residual changes sign
+        if hi >= T_top:   # beyond the fluid's property laws: the energy bound brackets the root instead
+            UA_tot = float(np.sum(lay.UA))
+            bound = max(T_amb, T_cw) + (P + p.P_pump) / UA_tot if UA_tot > 0.0 else math.inf
+            if not bound < T_top or march(bound)[0] >= 0.0:
+                raise ValueError(f"steady_state_temperature: no steady state of {p.name!r} below {T_top:.1f} "
+                                 f"degC, where its density law rho_f (1 - beta_f (T - T_rho_ref)) reaches 0 "
+                                 f"(heater_on={heater_on!r}, cooler_on={cooler_on!r}, losses to ambient "
+                                 f"UA_tot={UA_tot:g} W/K)")
+            hi = bound
+            break
         if march(hi)[0] < 0.0:
             break
         hi = hi + 2.0 * (hi - lo)
@@ -228,10 +294,36 @@ def steady_duty(params: TCUParams, T_feed: float) -> dict[str, float]:
 
     Solves :func:`steady_state_temperature` for the duty with a root finder. Exactly one of the two duties
     is non-zero: where pump heat exceeds the losses (low temperatures) the unit must cool to hold T_feed.
-    A duty above 1 means the setpoint cannot be held. Raises ValueError below the reachable range.
+    A duty above 1 means the setpoint cannot be held.
+
+    Parameters
+    ----------
+    params : TCUParams
+    T_feed : float
+        Feed temperature to hold [degC].
+
+    Returns
+    -------
+    dict
+        ``heat`` and ``cool``, time fractions in [0, 1] (``heat`` is ``inf`` above the full-heat steady
+        state).
+
+    Raises
+    ------
+    ValueError
+        If ``T_feed`` is not a finite number, or lies below the lowest temperature the unit can hold: the
+        full-cooling steady state, or, for a unit without a cooler (``params.cooler`` False), the idle
+        steady state (heater off, held above ambient by the pump heat). The message names the reachable
+        range, from that temperature up to the full-heat steady state or ``T_max``, whichever is lower.
     """
+    if not is_real(T_feed) or not math.isfinite(T_feed):
+        raise ValueError(f"steady_duty: T_feed must be a finite temperature in degC, got {T_feed!r}")
+
     def T_of(u_h: float, u_c: float) -> float:
         return steady_state_temperature(params, u_h, u_c)["T_feed_true"]
+
+    def reachable(T_low: float) -> str:
+        return f"[{T_low:.2f}, {min(T_of(1.0, 0.0), params.T_max):.2f}] degC"
 
     T_idle = T_of(0.0, 0.0)
     if T_feed >= T_idle:
@@ -240,8 +332,13 @@ def steady_duty(params: TCUParams, T_feed: float) -> dict[str, float]:
         if f(1.0) >= 0.0:
             return {"heat": scipy.optimize.brentq(f, 0.0, 1.0, xtol=1e-14), "cool": 0.0}
         return {"heat": math.inf, "cool": 0.0}
-    if T_feed < T_of(0.0, 1.0):
+    if not params.cooler:
+        raise ValueError(f"steady_duty: T_feed={T_feed} degC is below the idle steady state "
+                         f"{T_idle:.2f} degC of {params.name!r}, which has no cooler and can only heat; "
+                         f"reachable steady feed temperatures: {reachable(T_idle)}")
+    T_cold = T_of(0.0, 1.0)
+    if T_feed < T_cold:
         raise ValueError(f"steady_duty: T_feed={T_feed} degC is below the full-cooling steady state "
-                         f"{T_of(0.0, 1.0):.2f} degC")
+                         f"{T_cold:.2f} degC; reachable steady feed temperatures: {reachable(T_cold)}")
     g = lambda d: T_of(0.0, d) - T_feed
     return {"heat": 0.0, "cool": scipy.optimize.brentq(g, 0.0, 1.0, xtol=1e-14)}

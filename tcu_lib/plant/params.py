@@ -36,6 +36,24 @@ def _h(p: TCUParams, T: Any) -> Any:
     return (p.c_f0 + 0.5 * p.c_f1 * T) * T
 
 
+def _fluid_domain(p: TCUParams) -> tuple[float, float]:
+    """Open interval of temperatures [degC] on which the fluid's property laws give rho > 0 and c > 0.
+
+    The density law :math:`\\rho(T) = \\rho_f\\,[1 - \\beta_f (T - T_{\\rho,ref})]` [kg/m^3] is positive only
+    below :math:`T_{\\rho,ref} + 1/\\beta_f` and the heat capacity :math:`c(T) = c_{f0} + c_{f1} T`
+    [J/(kg K)] only above :math:`-c_{f0}/c_{f1}` (``beta_f, c_f1 >= 0`` by validation). Beyond either end
+    the mass flow :math:`\\dot m = \\rho q` [kg/s] and the capacity rate :math:`C_f = \\dot m c` [W/K]
+    change sign and the model means nothing. For constant properties (water) the interval is unbounded.
+    For :data:`OIL` (``beta_f = 7e-4 1/K``) it ends at 15 + 1/7e-4 = 1443.6 degC: far above anything the
+    unit reaches (:class:`TCUParams` checks the laws up to ``T_max + 50``), but not above every trial
+    temperature a root finder may try. Inside it the laws are extrapolations beyond the data behind them
+    (docs/plant.md §4.3); the interval only marks where the model is defined at all.
+    """
+    lo = -p.c_f0 / p.c_f1 if p.c_f1 > 0.0 else -math.inf
+    hi = p.T_rho_ref + 1.0 / p.beta_f if p.beta_f > 0.0 else math.inf
+    return lo, hi
+
+
 def _Hv(p: TCUParams, T: Any) -> Any:
     """Heat content per volume [J/m^3] relative to 0 degC: int_0^T rho(T') c(T') dT' (a cubic in T)."""
     a0 = p.rho_f * (1.0 + p.beta_f * p.T_rho_ref)   # rho(T) = a0 + a1 T
@@ -82,6 +100,9 @@ class TCUParams:
     P_pump: float = _p(400.0, "W", "pump shaft power dissipated in the fluid; docs/plant.md §3 (0.2-1.5 kW)")
 
     # --- cooler (B2) --------------------------------------------------------------------------------
+    cooler: bool = _p(True, "-", "the unit has a cooling valve and coil (B2). False: heater only, ud_cool "
+                                 "has no effect, UA_hx, tau_v and the cooling-water fields are unused and "
+                                 "the cooler node (V_cooler, C_cooler_metal) is plain return piping")
     V_cooler: float = _p(1.5, "L", "cooler shell fluid volume; docs/plant.md §3 (0.5-3 L)")
     C_cooler_metal: float = _p(500.0, "J/K", "copper coil and shell, about 1.3 kg Cu at 385 J/(kg K)")
     UA_hx: float = _p(1500.0, "W/K", "coil conductance; docs/plant.md §3 (500-3000 W/K)")
@@ -127,7 +148,7 @@ class TCUParams:
     def __post_init__(self) -> None:
         for f in dataclasses.fields(self):
             v = getattr(self, f.name)
-            if f.name in ("name", "hose_cells"):
+            if f.name in ("name", "hose_cells", "cooler"):
                 continue
             if not is_real(v) or not math.isfinite(v):
                 raise ValueError(f"TCUParams.{f.name}: expected a finite number, got {v!r}")
@@ -143,6 +164,8 @@ class TCUParams:
         for name in nonneg:
             if getattr(self, name) < 0:
                 raise ValueError(f"TCUParams.{name}: must be >= 0, got {getattr(self, name)!r}")
+        if not isinstance(self.cooler, bool):
+            raise ValueError(f"TCUParams.cooler: expected True or False, got {self.cooler!r}")
         if not isinstance(self.hose_cells, int) or isinstance(self.hose_cells, bool) or self.hose_cells < 1:
             raise ValueError(f"TCUParams.hose_cells: expected an integer >= 1, got {self.hose_cells!r}")
         n_sub = self.dt / self.h
@@ -192,8 +215,32 @@ OIL = dataclasses.replace(
 #: Water unit on a long external circuit: 2 x 20 m of hose (20 L), so a larger transport delay.
 LONG_CIRCUIT = dataclasses.replace(WATER, name="long_circuit", L_feed=20.0, L_return=20.0, hose_cells=40)
 
+#: Small heater-only water unit on a short circuit: no cooler, it cools through its losses to ambient only.
+#: Passive cool-down time constant C_tot / UA_tot = 27.5 kJ/K / 18 W/K = 25 min (80 -> 40 degC in ~40 min);
+#: idle (heater off) at T_amb + P_pump / UA_tot = 30.3 degC; docs/plant.md §4.3.
+HEATER_ONLY = dataclasses.replace(
+    WATER,
+    name="heater_only",
+    cooler=False,        # no cooling valve, coil or cooling water: lab heating circulators, heat-only TCUs
+    P_h=3000.0,          # W, fits a single-phase 230 V / 16 A supply (3.68 kW) with room for pump, controls
+    q=20.0,              # L/min, small circulation pump: bottom of the 20-80 L/min range (docs/plant.md §3)
+    P_pump=150.0,        # W, hydraulic 20 L/min x 2 bar = 67 W at ~45 % efficiency, all of it heats the fluid
+    V_heater=3.0,        # L, small tank, low end of the 2-15 L range (docs/plant.md §3)
+    C_heater_metal=2000.0,  # J/K, ~4.3 kg of steel (tank, pump, piping) at 0.46 kJ/(kg K), half of WATER's
+    V_cooler=0.3,        # L, no cooler shell: ~0.6 m of 1 inch return pipe from the inlet to the pump
+    C_cooler_metal=300.0,   # J/K, that pipe: ~0.65 kg of thin-wall steel at 0.46 kJ/(kg K)
+    L_feed=2.0,          # m, short circuit next to the unit: 1.0 L per hose
+    L_return=2.0,        # m, return hose (closed circuit, as for WATER)
+    hose_cells=10,       # -, 0.2 m cells (WATER: 0.4 m); low end of the usual 10-30, see TCUPlant Notes
+    UA_unit=15.0,        # W/K, uninsulated: ~1.25 m^2 bare metal (tank, pump, piping, flange, housing) at
+                         # ~12 W/(m^2 K) = natural convection ~5 + radiation 4 eps sigma T^3 ~6.5 (eps 0.9)
+    T_cw_sigma=0.0,      # K, no cooling-water supply, so no drift of its temperature
+    q_cw_sigma=0.0,      # -, nor of its flow (the random draws still happen, see TCUPlant Notes)
+)
+
 #: Named variants (the notebooks select one by name).
-VARIANTS: dict[str, TCUParams] = {"water": WATER, "oil": OIL, "long_circuit": LONG_CIRCUIT}
+VARIANTS: dict[str, TCUParams] = {"water": WATER, "oil": OIL, "long_circuit": LONG_CIRCUIT,
+                                  "heater_only": HEATER_ONLY}
 
 
 def describe(params: TCUParams) -> list[dict[str, Any]]:

@@ -10,7 +10,7 @@ import numpy as np
 from ..checks import is_real
 from .balances import _layout
 from .integrators import _ExactStepper, _RK4Stepper
-from .params import WATER, TCUParams
+from .params import WATER, TCUParams, _fluid_domain
 
 # ---- the plant -----------------------------------------------------------------------------------------
 
@@ -34,7 +34,10 @@ class TCUPlant:
         Seed of the one :class:`numpy.random.Generator` behind every random process (calibration bias,
         drifts, measurement noise). The same seed gives the same run bit for bit.
     T0 : float, optional
-        Initial temperature of every mass [degC]; defaults to ``params.T0``.
+        Initial temperature of every mass [degC]; defaults to ``params.T0``. It must lie where the fluid's
+        density and heat capacity laws are positive (no limit for water; below 1443.6 degC for :data:`OIL`):
+        from there every state the unit reaches stays between the sink temperatures and ``T0`` or the
+        interlock limit, a range :class:`TCUParams` has checked.
     method : {"auto", "exact", "rk4"}
         Integrator. ``"auto"`` picks ``"exact"`` when the fluid properties are constant
         (``beta_f == c_f1 == 0``) and ``"rk4"`` otherwise. ``"exact"`` is refused for T-dependent fluids.
@@ -54,7 +57,8 @@ class TCUPlant:
     T_cw_offset, heater_factor, valve_stuck_closed : float, float, bool
         Fault injection (set by :mod:`tcu_lib.faults`): a step of the cooling-water supply temperature
         [K], the fraction of the rated heater power the element delivers, and a valve that stays closed.
-        Defaults 0.0, 1.0 and False: the healthy unit.
+        Defaults 0.0, 1.0 and False: the healthy unit. A unit without a cooler (``params.cooler`` False)
+        behaves as if its valve were always stuck closed: ``ud_cool`` is checked but has no effect.
 
     Notes
     -----
@@ -86,6 +90,10 @@ class TCUPlant:
         T0 = p.T0 if T0 is None else T0
         if not is_real(T0) or not math.isfinite(T0):
             raise ValueError(f"TCUPlant: T0 must be a finite temperature in degC, got {T0!r}")
+        T_lo, T_hi = _fluid_domain(p)
+        if not T_lo < T0 < T_hi:
+            raise ValueError(f"TCUPlant: T0={T0!r} degC is outside ({T_lo:g}, {T_hi:g}) degC, where the "
+                             f"density and heat capacity laws of {p.name!r} are positive")
         constant_props = p.beta_f == 0.0 and p.c_f1 == 0.0
         if method == "auto":
             method = "exact" if constant_props else "rk4"
@@ -144,7 +152,8 @@ class TCUPlant:
         Parameters
         ----------
         ud_heat, ud_cool : {0, 1, True, False}
-            Heater command and cooling-valve command, held for the whole sample.
+            Heater command and cooling-valve command, held for the whole sample. Without a cooler
+            (``params.cooler`` False) ``ud_cool`` has no effect.
 
         Returns
         -------
@@ -152,12 +161,12 @@ class TCUPlant:
             ``(T_feed, T_return)`` measured at the new time [degC] (also :attr:`measurement`).
         """
         uh = _check_binary("ud_heat", ud_heat)
-        uc = _check_binary("ud_cool", ud_cool)
+        uc = _check_binary("ud_cool", ud_cool)   # checked even for a unit without a cooler
         p = self.params
         T_cw, q_cw, T_amb, mains = self._disturbances()
         # heater power with the mains drift, P ~ V^2; the safety latch (evaluated at t) cuts it
         P_el = self.heater_factor * p.P_h * mains * mains if (uh and not self._interlock) else 0.0
-        if self.valve_stuck_closed:
+        if self.valve_stuck_closed or not p.cooler:
             uc = 0
         E_cool, E_loss = self._stepper.advance(P_el, uc, T_amb, T_cw, q_cw)
         e = self._energy
@@ -215,11 +224,14 @@ class TCUPlant:
 
     # -- internals ----------------------------------------------------------------------------------------
     def _disturbances(self) -> tuple[float, float, float, float]:
-        """Current (T_cw [degC], q_cw [L/min], T_amb [degC], mains voltage factor [-])."""
+        """Current (T_cw [degC], q_cw [L/min], T_amb [degC], mains voltage factor [-]).
+
+        A unit without a cooler has no cooling-water flow (q_cw = 0); its T_cw is reported but unused.
+        """
         p, o = self.params, self._ou
         # the flow factor is kept >= 5 % of the mean (a 9.5-sigma event at the default 10 %)
-        return (p.T_cw + self.T_cw_offset + float(o[0]), p.q_cw * max(1.0 + float(o[1]), 0.05),
-                p.T_amb + float(o[2]), 1.0 + float(o[3]))
+        q_cw = p.q_cw * max(1.0 + float(o[1]), 0.05) if p.cooler else 0.0
+        return (p.T_cw + self.T_cw_offset + float(o[0]), q_cw, p.T_amb + float(o[2]), 1.0 + float(o[3]))
 
     def _update_interlock(self) -> None:
         """(B7) Safety thermostat on the tank: trip at T_max, release only below T_max - T_hyst."""

@@ -35,6 +35,14 @@ def filtered_states(model: LinearModel, df: pd.DataFrame) -> np.ndarray:
     return np.asarray(means, dtype=float)[:, :, 0]
 
 
+def window_starts(models, df: pd.DataFrame, horizon: int) -> np.ndarray:
+    """The start rows from which every model of ``models`` predicts a full window of ``horizon`` steps:
+    from the largest NNARX history N on (the linear model needs none), to ``len(df) - horizon - 1``; so
+    that two models are compared on the same windows."""
+    first = max([getattr(m, "N", 0) for m in models] + [0])
+    return np.arange(first, len(df) - horizon)
+
+
 def open_loop_predictions(model, df: pd.DataFrame, horizon: int,
                           starts=None) -> tuple[np.ndarray, np.ndarray]:
     """Predictions :math:`\\hat y_{k+1..k+h}` of ``model`` from each start row ``k``.

@@ -27,7 +27,7 @@ from ..loop.simulate import run_closed_loop
 from ..models.linear import LinearModel
 from ..models.linear.als import VARIANCE_FLOOR, steady_predictor_gain
 from ..models.nnarx import NNARX
-from ..plant import VARIANTS, TCUPlant
+from ..plant import VARIANTS, TCUParams, TCUPlant
 from ..protocols import Controller, Estimator
 from ..settings import BUDGET_S, COST_WINDOW_MIN, HORIZON, LAMBDA, MPC_DELAY_S
 from . import metrics
@@ -56,17 +56,18 @@ def experiment_profile(quick: bool = False) -> Steps:
 
 
 def controller_factories(linear: LinearModel, nnarx: NNARX, Kp: float, Ki: float, horizon: int = HORIZON,
-                         lam: float = LAMBDA, deployed: LinearModel | None = None
+                         lam: float = LAMBDA, deployed: LinearModel | None = None, cooler: bool = True
                          ) -> dict[str, Callable[[], Controller]]:
     """One function per controller of the comparison that builds it fresh (the PI of data collection and
     the MPC with either model); a study builds only the controllers it runs.
 
     ``deployed`` is the linear model with the deployed noise model (notebook 02's ``linear_deployed.json``):
     it adds the row :data:`LINEAR_ALS` (same dynamics as ``linear``, so the two linear MPCs differ only in
-    their Kalman filter). Without it the comparison has the paper's three rows.
+    their Kalman filter). Without it the comparison has the paper's three rows. ``cooler=False`` (a
+    heater-only unit) makes the PI heat only; the MPCs keep an actuator whose model gain is 0 at 0.
     """
     out: dict[str, Callable[[], Controller]] = {
-        "PI": lambda: PIController(Kp=Kp, Ki=Ki),
+        "PI": lambda: PIController(Kp=Kp, Ki=Ki, cooler=cooler),
         LINEAR_MLE: lambda: MPC(linear, horizon=horizon, lam=lam)}
     if deployed is not None:
         out[LINEAR_ALS] = lambda: MPC(deployed, horizon=horizon, lam=lam)
@@ -75,10 +76,11 @@ def controller_factories(linear: LinearModel, nnarx: NNARX, Kp: float, Ki: float
 
 
 def make_controllers(linear: LinearModel, nnarx: NNARX, Kp: float, Ki: float, horizon: int = HORIZON,
-                     lam: float = LAMBDA, deployed: LinearModel | None = None) -> dict[str, Controller]:
+                     lam: float = LAMBDA, deployed: LinearModel | None = None,
+                     cooler: bool = True) -> dict[str, Controller]:
     """Fresh controllers of the comparison (all of :func:`controller_factories`, built now)."""
-    return {name: make() for name, make in
-            controller_factories(linear, nnarx, Kp, Ki, horizon=horizon, lam=lam, deployed=deployed).items()}
+    return {name: make() for name, make in controller_factories(
+        linear, nnarx, Kp, Ki, horizon=horizon, lam=lam, deployed=deployed, cooler=cooler).items()}
 
 
 def make_monitor(model: LinearModel, limits: MonitorLimits | None = None) -> PlausibilityMonitor:
@@ -88,18 +90,27 @@ def make_monitor(model: LinearModel, limits: MonitorLimits | None = None) -> Pla
     return PlausibilityMonitor(limits, LinearPredictor(model.A, model.B, model.C, L, int(model.dt)))
 
 
-def run(controller: Controller, profile: Steps, seed: int, variant: str = "water",
+def unit(variant: str | TCUParams) -> TCUParams:
+    """The plant parameters of ``variant``: a name of :data:`tcu_lib.plant.VARIANTS` or the parameters
+    themselves (e.g. :func:`tcu_lib.data.dataset.plant_params` of a data set's manifest)."""
+    if isinstance(variant, TCUParams):
+        return variant
+    if variant not in VARIANTS:
+        raise ValueError(f"run: unknown plant variant {variant!r}; expected one of {sorted(VARIANTS)}")
+    return VARIANTS[variant]
+
+
+def run(controller: Controller, profile: Steps, seed: int, variant: str | TCUParams = "water",
         delay: int | str | None = None, budget_s: float = BUDGET_S, faults=(),
         progress: bool = False, estimator: Estimator | None = None,
         monitor: PlausibilityMonitor | None = None) -> pd.DataFrame:
-    """One closed-loop experiment on a fresh plant (all fluid at the first reference level); ``estimator``
-    replaces the controller's own (:meth:`make_estimator`); ``monitor`` checks the readings (it is reset
-    first, so one monitor serves run after run)."""
-    if variant not in VARIANTS:
-        raise ValueError(f"run: unknown plant variant {variant!r}; expected one of {sorted(VARIANTS)}")
+    """One closed-loop experiment on a fresh plant of ``variant`` (all fluid at the first reference level);
+    ``estimator`` replaces the controller's own (:meth:`make_estimator`); ``monitor`` checks the readings
+    (it is reset first, so one monitor serves run after run)."""
+    params = unit(variant)
     if delay is None:
         delay = 0 if controller.period_s == 1 else MPC_DELAY_S
-    plant = TCUPlant(VARIANTS[variant], seed=seed, T0=profile.levels[0])
+    plant = TCUPlant(params, seed=seed, T0=profile.levels[0])
     return run_closed_loop(plant, controller, profile, int(profile.duration), delay=delay, budget_s=budget_s,
                            faults=faults, progress=progress, estimator=estimator, monitor=monitor)
 
@@ -157,7 +168,7 @@ def delay_study(nnarx: NNARX, profile: Steps, seed: int, delays=(0, 1, 3), t0_mi
 def seed_study(linear: LinearModel, nnarx: NNARX, Kp: float, Ki: float, profile: Steps, seeds,
                t0_min: float = COST_WINDOW_MIN[0], t_end_min: float = COST_WINDOW_MIN[1],
                horizon: int = HORIZON, lam: float = LAMBDA, deployed: LinearModel | None = None,
-               **kwargs) -> pd.DataFrame:
+               cooler: bool = True, **kwargs) -> pd.DataFrame:
     """Costs of every controller on plants with several seeds (noise, drift, calibration bias).
 
     Returns one row per (seed, controller) with the costs and ``alarms`` (:func:`alarm_rows`; pass
@@ -165,7 +176,8 @@ def seed_study(linear: LinearModel, nnarx: NNARX, Kp: float, Ki: float, profile:
     """
     rows = []
     for s in seeds:
-        controllers = make_controllers(linear, nnarx, Kp, Ki, horizon=horizon, lam=lam, deployed=deployed)
+        controllers = make_controllers(linear, nnarx, Kp, Ki, horizon=horizon, lam=lam, deployed=deployed,
+                                       cooler=cooler)
         for name, log in run_all(controllers, profile, int(s), **kwargs).items():
             rows.append({"seed": int(s), "controller": name,
                          **metrics.costs(log, lam=lam, t0_min=t0_min, t_end_min=t_end_min),

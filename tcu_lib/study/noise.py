@@ -24,18 +24,18 @@ from ..control import MPC, KalmanEstimator
 from ..loop.references import Steps
 from ..models.linear import LinearModel
 from ..models.linear.als import steady_kalman_gain
-from ..plant import VARIANTS, steady_duty
+from ..plant import TCUParams, steady_duty
 from ..protocols import Controller, Estimator
 from ..settings import HORIZON, LAMBDA
 from . import metrics
-from .experiments import run
+from .experiments import run, unit
 
 #: Length of a hold [s] and the part at its start left out of the average [s]: 20 minutes measured after 5
 #: minutes in which the controller's state settles (the filter starts from the first measurement).
 HOLD_S, SETTLE_S = 1500.0, 300.0
 
 
-def hold_energy(controller: Controller, T: float, seed: int, *, variant: str = "water",
+def hold_energy(controller: Controller, T: float, seed: int, *, variant: str | TCUParams = "water",
                 duration_s: float = HOLD_S, settle_s: float = SETTLE_S, lam: float = LAMBDA,
                 estimator: Estimator | None = None) -> dict:
     r"""Hold ``T`` [degC] with ``controller`` from a unit already at ``T``; energy against the plant's need.
@@ -53,10 +53,7 @@ def hold_energy(controller: Controller, T: float, seed: int, *, variant: str = "
     if not 0 <= settle_s < duration_s:
         raise ValueError(f"hold_energy: settle_s must be in [0, duration_s = {duration_s:g}) s, "
                          f"got {settle_s!r}")
-    if variant not in VARIANTS:
-        raise ValueError(f"hold_energy: unknown plant variant {variant!r}; expected one of "
-                         f"{sorted(VARIANTS)}")
-    duty = steady_duty(VARIANTS[variant], T)
+    duty = steady_duty(unit(variant), T)
     log = run(controller, Steps((0.0,), (float(T),), float(duration_s)), seed, variant=variant,
               estimator=estimator)
     w = log[log.t >= settle_s]

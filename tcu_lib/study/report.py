@@ -6,6 +6,7 @@ Only ``make paper`` writes the README block (notebook 05 with ``update_readme``)
 
 from __future__ import annotations
 
+import json
 import math
 from pathlib import Path
 
@@ -52,8 +53,25 @@ def to_latex(table: pd.DataFrame) -> str:
     return "\n".join(lines) + "\n"
 
 
-def write_results(folder: str | Path, table: pd.DataFrame, solver: pd.DataFrame | None = None) -> list[Path]:
-    """Write ``table1.csv``, ``table1.md``, ``table1.tex`` (and ``solver_stats.csv``) atomically.
+def provenance(data_folder: str | Path, model_files: list[str | Path], variant: str,
+               parameters: dict) -> dict:
+    """What a results table was made from: the plant variant, the data set (its manifest's SHA-256 and each
+    experiment's), the model files' SHA-256 and the notebook's parameters (file names only, no folders, so
+    the record is the same wherever the study ran)."""
+    folder = Path(data_folder)
+    manifest = folder / "manifest.json"
+    experiments = json.loads(manifest.read_text())["experiments"]
+    return {"variant": variant,
+            "data": {"manifest_sha256": io.sha256_file(manifest),
+                     "experiments": {e["file"]: e["sha256"] for e in experiments}},
+            "models": {Path(f).name: io.sha256_file(f) for f in model_files},
+            "parameters": {k: v for k, v in parameters.items() if not k.endswith("_dir")}}
+
+
+def write_results(folder: str | Path, table: pd.DataFrame, solver: pd.DataFrame | None = None,
+                  record: dict | None = None) -> list[Path]:
+    """Write ``table1.csv``, ``table1.md``, ``table1.tex`` (and ``solver_stats.csv``, and
+    ``table1_provenance.json`` from :func:`provenance`) atomically.
 
     ``table1.csv`` holds full precision (``%.10g``) and is byte-reproducible; ``solver_stats.csv`` holds wall
     times and is not.
@@ -64,6 +82,8 @@ def write_results(folder: str | Path, table: pd.DataFrame, solver: pd.DataFrame 
            io.write_text(folder / "table1.tex", to_latex(table))]
     if solver is not None:
         out.append(io.write_csv(folder / "solver_stats.csv", solver, float_format="%.4g"))
+    if record is not None:
+        out.append(io.write_json(folder / "table1_provenance.json", record))
     return out
 
 

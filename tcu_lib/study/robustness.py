@@ -20,7 +20,7 @@ from ..events import describe, is_programming_error, resolve_strict
 from ..loop.faults import KINDS, Fault
 from ..loop.monitor import PlausibilityMonitor
 from ..loop.references import Steps
-from ..plant import WATER
+from ..plant import TCUParams
 from ..protocols import Controller
 from . import experiments
 
@@ -64,7 +64,8 @@ def detection(log: pd.DataFrame, start_s: float) -> tuple[float, str]:
 
 def fault_study(factories: dict[str, Callable[[], Controller]], kinds=tuple(KINDS), seed: int = 0,
                 fault_start_s: int = 120, fault_end_s: int = 420, strict: bool | None = None,
-                monitor: PlausibilityMonitor | None = None) -> pd.DataFrame:
+                monitor: PlausibilityMonitor | None = None, variant: str | TCUParams = "water"
+                ) -> pd.DataFrame:
     """Run every (fault kind, controller) pair and tabulate how the loop held up.
 
     Parameters
@@ -75,7 +76,9 @@ def fault_study(factories: dict[str, Callable[[], Controller]], kinds=tuple(KIND
     kinds : sequence of str
         Fault kinds (default: all of :data:`tcu_lib.faults.KINDS`).
     seed : int
-        Plant seed, the same for every run (the default water unit, as in :func:`experiments.run`).
+        Plant seed, the same for every run.
+    variant : str or TCUParams
+        The unit (:func:`experiments.unit`), the water unit by default.
     strict : bool, optional
         Let a programming error of a run propagate instead of recording it (default: ``TCU_STRICT``).
     monitor : PlausibilityMonitor, optional
@@ -100,6 +103,7 @@ def fault_study(factories: dict[str, Callable[[], Controller]], kinds=tuple(KIND
         fault, or down for :data:`COOLING_FAULTS`.
     """
     strict = resolve_strict(strict)
+    params = experiments.unit(variant)
     rows = []
     baselines: dict = {}
     for kind in kinds:
@@ -110,11 +114,12 @@ def fault_study(factories: dict[str, Callable[[], Controller]], kinds=tuple(KIND
         fault = Fault(kind, fault_start_s, end)
         for name, make in factories.items():
             if (name, step_K) not in baselines:
-                baselines[(name, step_K)] = experiments.run(make(), profile, seed, monitor=monitor)
+                baselines[(name, step_K)] = experiments.run(make(), profile, seed, variant=params,
+                                                            monitor=monitor)
             base = baselines[(name, step_K)]
             row = {"fault": kind, "controller": name, "completed": True, "error": ""}
             try:
-                log = experiments.run(make(), profile, seed, faults=[fault], monitor=monitor)
+                log = experiments.run(make(), profile, seed, variant=params, faults=[fault], monitor=monitor)
             except Exception as exc:  # the study records a crash instead of stopping (but see strict)
                 if strict and is_programming_error(exc):
                     raise
@@ -125,7 +130,7 @@ def fault_study(factories: dict[str, Callable[[], Controller]], kinds=tuple(KIND
             during = nominal[window]
             base_during = base[window.to_numpy()]
             delay, by = detection(log, fault_start_s)
-            rows.append({**row, "max_T_true": float(log.T_feed_true.max()), "T_max": WATER.T_max,
+            rows.append({**row, "max_T_true": float(log.T_feed_true.max()), "T_max": params.T_max,
                          "fallbacks": int(np.count_nonzero(log["fallback"].to_numpy())),
                          "tracking_during": _true_tracking(nominal, fault_start_s, fault_end_s),
                          "tracking_during_nofault": _true_tracking(base, fault_start_s, fault_end_s),

@@ -100,14 +100,14 @@ def steady_predictor_gain(model: LinearModel, Q: np.ndarray, R: float) -> np.nda
 def innovations(model: LinearModel, L: np.ndarray, y: np.ndarray, u: np.ndarray) -> np.ndarray:
     """Innovations :math:`y_k - C\\hat x_k` of the predictor with gain ``L`` over one segment, from
     :math:`\\hat x_0 = [y_0, y_0]`."""
-    A, B = model.A, model.B
+    A, B, c = model.A, model.B, model.c
     x = np.array([y[0], y[0]], dtype=float)
     out = np.empty(len(y))
     for k in range(len(y)):
         e = y[k] - x[1]
         out[k] = e
-        # x_{k+1} = A x_k + B u_k + L e_k
-        x = A @ x + B @ u[k] + L[:, 0] * e
+        # x_{k+1} = A x_k + B u_k + c + L e_k  (c = 0 without the heat-loss term)
+        x = A @ x + B @ u[k] + c + L[:, 0] * e
     return out
 
 
@@ -215,10 +215,12 @@ def measurement_noise_floor(log: pd.DataFrame, settle_s: float = 180.0) -> float
 
 
 def als_fixed_point(model: LinearModel, segments: Sequence, *, R: float | None = None, n_lags: int = N_LAGS,
-                    max_iter: int = 30, rtol: float = 1e-6) -> ALSResult:
+                    max_iter: int = 200, rtol: float = 1e-6) -> ALSResult:
     """:func:`als` iterated on its own filter: the innovations of step i come from the steady Kalman gain of
     estimate i-1 (the first from the model's own noise model), until the estimate changes by less than
-    ``rtol``. At the fixed point the covariances describe the innovations of the filter that uses them."""
+    ``rtol``. At the fixed point the covariances describe the innovations of the filter that uses them.
+    The iteration may approach it oscillating (measured on short heater-only records: a factor of -0.7 per
+    step, so about 40 steps to 1e-6); ``max_iter`` leaves room for a factor of -0.93."""
     L = None
     res = als(model, segments, L=L, n_lags=n_lags, R=R)
     for _ in range(max_iter):
@@ -238,8 +240,8 @@ def deployed_noise_model(model: LinearModel, logs: Sequence[pd.DataFrame], *, se
     r"""The noise model of the deployed linear MPC, from the identification logs alone.
 
     :math:`R` is the measurement noise floor of the 1 s logs (:func:`measurement_noise_floor`, averaged over
-    the logs), :math:`q_1, q_2` the fixed point of ALS (:func:`als_fixed_point`) with that :math:`R` on the
-    settled holds of the resampled logs. Nothing here looks at a closed-loop cost.
+    the logs that have a settled hold), :math:`q_1, q_2` the fixed point of ALS (:func:`als_fixed_point`) with
+    that :math:`R` on the settled holds of the resampled logs. Nothing here looks at a closed-loop cost.
 
     Returns
     -------
@@ -247,9 +249,19 @@ def deployed_noise_model(model: LinearModel, logs: Sequence[pd.DataFrame], *, se
         ``model`` with these covariances (a variance ALS puts at its bound, 0, is stored as
         :data:`VARIANCE_FLOOR` so that Q stays positive definite; it has no effect on the gain), and the
         ALS result. ``fit_info["noise_model"]`` records the method and the numbers.
+
+    Raises
+    ------
+    ValueError
+        No log has a settled hold long enough (``settle_s`` too large for its holds).
     """
-    R = float(np.mean([measurement_noise_floor(log, settle_s) for log in logs]))
-    segments = [seg for log in logs for seg in settled_holds(resample(log, period_s=model.dt), settle_s)]
+    holds = [(log, settled_holds(resample(log, period_s=model.dt), settle_s)) for log in logs]
+    usable = [(log, segs) for log, segs in holds if segs]
+    if not usable:
+        raise ValueError(f"deployed_noise_model: no settled hold of {40 * model.dt:g} s or more after "
+                         f"settle_s = {settle_s:g} s in any of the {len(logs)} logs; use a smaller settle_s")
+    R = float(np.mean([measurement_noise_floor(log, settle_s) for log, _ in usable]))
+    segments = [seg for _, segs in usable for seg in segs]
     res = als_fixed_point(model, segments, R=R, n_lags=n_lags)
     info = dict(model.fit_info or {})
     info["noise_model"] = {"method": "ALS fixed point on the settled holds, R from 1 s differences",

@@ -14,10 +14,23 @@ with :math:`u_k = [u^{heat}_k, u^{cool}_k]'`, :math:`y_k = T^{feed}_k`, process 
 :math:`n_k = [n_1, n_2]' \sim \mathcal N(0, Q)` and measurement noise :math:`n^y_k \sim \mathcal N(0, R)`.
 :math:`x^1` is an integrator (the heater/cooler side temperature), :math:`x^2` the feed temperature.
 
+Two optional structures beyond the paper (``docs/linear_loss.md``; the defaults are the paper's model):
+
+* **Absent cooler.** ``b_c = 0`` exactly marks a unit without cooling valve: :math:`u^{cool}` has no effect
+  and the MPC keeps it at 0. Any other ``b_c`` must be negative, as in the paper.
+* **Heat loss toward** :math:`T_{loss}`: with ``T_loss`` given, the first row of eq. (4) becomes
+  :math:`x^1_{k+1} = x^1_k + b_h u^{heat}_k + b_c u^{cool}_k - \ell (x^1_k - T_{loss}) + n_1`, i.e.
+  :math:`A_{11} = 1 - \ell` and the affine term :math:`c = [\ell T_{loss}, 0]'`:
+  :math:`x_{k+1} = A x_k + B u_k + c + n_k`.
+
 The likelihood and its filter conventions are in :mod:`~tcu_lib.models.linear.likelihood`, the
 maximum-likelihood fit in :mod:`~tcu_lib.models.linear.fit`; ``docs/linear_mle.md`` explains both.
 The model file (:meth:`LinearModel.save`) is JSON with the fields, the fit's report and the SHA-256 of the
-data files it was fitted on.
+data files it was fitted on; a model with the loss term is written as format version 2 (with a ``loss``
+object), so that a reader of version 1 refuses it instead of dropping the term.
+
+Length: about 600 lines. The class keeps the model, its filter, simulation, exports and its file format in
+one place (each optional structure touches all of them); the likelihood and the fit are in their own modules.
 """
 
 from __future__ import annotations
@@ -40,14 +53,21 @@ from .likelihood import Innovations, _kf_roll, _nll_expr, _Record, _records, _s0
 
 #: Value of the ``kind`` field of a saved linear model (other model kinds use other values).
 KIND = "tcu_lib.linear.LinearModel"  # a format tag, kept from the first release of the file format
-#: Version of the JSON layout written by :meth:`LinearModel.save`.
+#: Version of the JSON layout :meth:`LinearModel.save` writes for the paper's model (also without cooler).
 FORMAT_VERSION = 1
+#: Version written for a model with the heat-loss term (the ``loss`` object); :meth:`LinearModel.load` reads
+#: both.
+FORMAT_VERSION_LOSS = 2
 #: Default initial covariance P_0 = P0_SCALE * I [K^2]: a 10 K standard deviation for both states.
 P0_SCALE = 100.0
 #: Default burn-in: samples at the start of each experiment that are filtered but not counted [-].
 BURN_IN = 10
 #: Names of the six estimated parameters, in the order of fit_info["covariance"].
 PARAM_NAMES = ("a", "b_h", "b_c", "q1", "q2", "R")
+#: Names of the two parameters of the heat-loss term, after PARAM_NAMES in a loss model.
+LOSS_NAMES = ("ell", "T_loss")
+#: The two inputs, in the order of u.
+INPUT_NAMES = ("u_heat", "u_cool")
 
 # --------------------------------------------------------------------------------------------------------
 # Validation of model fields (constructor and load share it)
@@ -83,18 +103,27 @@ def _spd(v: Any, name: str, where: str) -> np.ndarray:
 
 
 class _KalmanFilterEq4(KalmanFilter):
-    """filterpy's KalmanFilter; ``predict`` also takes ``u`` as a flat (2,) array.
+    """filterpy's KalmanFilter; ``predict`` also takes ``u`` as a flat (2,) array and adds an affine term.
 
     filterpy keeps ``x`` as a (2, 1) column; ``predict(u=...)`` with a flat (2,) ``u`` would broadcast
-    ``F x + B u`` to a (2, 2) array silently. Reshaping ``u`` to a column here removes that trap; nothing else
-    changes.
+    ``F x + B u`` to a (2, 2) array silently. Reshaping ``u`` to a column here removes that trap. ``c``
+    (None, or the (2, 1) constant of a model with the heat-loss term) is added to the predicted state:
+    ``x = F x + B u + c``. With ``c = None`` nothing else changes.
     """
 
+    c: np.ndarray | None = None
+    x: np.ndarray  # (2, 1), set by filterpy
+    x_prior: np.ndarray
+
     def predict(self, u=None, B=None, F=None, Q=None):
-        """filterpy's ``KalmanFilter.predict`` (x = Fx + Bu, P = FPF' + Q) with ``u`` made a column."""
+        """filterpy's ``KalmanFilter.predict`` (x = Fx + Bu (+ c), P = FPF' + Q) with ``u`` made a column."""
         if u is not None:
             u = np.asarray(u, dtype=float).reshape(-1, 1)
         super().predict(u=u, B=B, F=F, Q=Q)
+        if self.c is not None:
+            # x_{k+1|k} = A x_{k|k} + B u_k + c  (the affine term of the heat loss)
+            self.x = self.x + self.c
+            self.x_prior = self.x.copy()
 
 
 @dataclass(eq=False)  # eq=False: a field-wise == on numpy arrays would be ambiguous
@@ -114,7 +143,8 @@ class LinearModel:
     b_h : float
         Heating effect per step at full heating, > 0 [K per 6 s step].
     b_c : float
-        Cooling effect per step at full cooling, < 0 [K per 6 s step].
+        Cooling effect per step at full cooling, < 0 [K per 6 s step]; exactly 0 for a unit without cooling
+        valve (the input is absent: no effect, and the MPC keeps it at 0).
     Q : array_like (2, 2)
         Process noise covariance of :math:`[n_1, n_2]`, symmetric positive definite [K^2].
     R : float
@@ -127,11 +157,25 @@ class LinearModel:
         Samples per experiment filtered but not counted in the likelihood (default 10).
     fit_info : dict, optional
         Set by :func:`fit_mle`: optimiser status, iterations, sample counts, -log L, standard errors.
+    ell : float
+        Heat-loss rate toward ``T_loss``, :math:`0 \le \ell < a` [1 per 6 s step]; must be 0 (the paper's
+        model) when ``T_loss`` is None.
+    T_loss : float or None
+        Temperature the heater-side state relaxes to without input [degC]; None (default) for the paper's
+        model without the loss term.
 
     Notes
     -----
     ``nx = 2`` states ``x = [x^1, x^2]`` [degC], inputs ``u = [u_heat, u_cool]`` in [0, 1], output
-    ``y = T_feed`` [degC]. The module docstring states the filter's timing and initialisation.
+    ``y = T_feed`` [degC]. The module docstring states the filter's timing and initialisation. With the loss
+    term (``T_loss`` given):
+
+    .. math::
+
+        x^1_{k+1} = x^1_k + b_h u^{heat}_k + b_c u^{cool}_k - \ell (x^1_k - T_{loss}) + n_1
+
+    ``ell < a`` labels the two poles :math:`1 - \ell` and :math:`1 - a` (the input-output map is the same
+    with their roles swapped; ``docs/linear_loss.md``).
     """
 
     a: float
@@ -145,6 +189,8 @@ class LinearModel:
     fit_info: dict | None = field(default=None, compare=False)
     #: data files of the fit as saved/loaded: [{"path": ..., "sha256": ...}] (set by :meth:`load`)
     data_files: list = field(default_factory=list, compare=False)
+    ell: float = 0.0
+    T_loss: float | None = None
 
     nx = 2  #: state dimension (used by the MPC)
     nu = 2  #: inputs u_heat, u_cool
@@ -163,9 +209,11 @@ class LinearModel:
             raise ValueError(f"{where}field 'b_h': heating must raise the temperature (b_h > 0), "
                              f"got {self.b_h}")
         self.b_c = _real(self.b_c, "b_c", where)
-        if not self.b_c < 0.0:
-            raise ValueError(f"{where}field 'b_c': cooling must lower the temperature (b_c < 0), "
-                             f"got {self.b_c}")
+        if self.b_c == 0.0:
+            self.b_c = 0.0  # absent cooler (also normalises -0.0)
+        elif not self.b_c < 0.0:
+            raise ValueError(f"{where}field 'b_c': cooling must lower the temperature (b_c < 0), or be "
+                             f"absent (b_c = 0 exactly, a unit without cooling valve), got {self.b_c}")
         self.Q = _spd(self.Q, "Q", where)
         self.R = _real(self.R, "R", where)
         if not self.R > 0.0:
@@ -180,13 +228,53 @@ class LinearModel:
         self.burn_in = int(self.burn_in)
         if self.fit_info is not None and not isinstance(self.fit_info, dict):
             raise ValueError(f"{where}field 'fit_info': expected an object or null, got {self.fit_info!r}")
+        self.ell = _real(self.ell, "ell", where)
+        if self.T_loss is None:
+            if self.ell != 0.0:
+                raise ValueError(f"{where}field 'ell': a heat-loss rate needs the loss temperature T_loss "
+                                 f"(the model without loss term has ell = 0), got ell = {self.ell} with "
+                                 "T_loss None")
+            self.ell = 0.0
+        else:
+            self.T_loss = _real(self.T_loss, "T_loss", where)
+            if not 0.0 <= self.ell < self.a:
+                raise ValueError(f"{where}field 'ell': the heat-loss rate must satisfy 0 <= ell < a = "
+                                 f"{self.a:g} per step (ell >= a swaps the roles of the two poles), got "
+                                 f"{self.ell}")
+
+    # ---- structure ----
+
+    @property
+    def has_loss(self) -> bool:
+        """True for the model with the heat-loss term (``T_loss`` given)."""
+        return self.T_loss is not None
+
+    @property
+    def absent_inputs(self) -> tuple[str, ...]:
+        """Names of the absent inputs: ``("u_cool",)`` when ``b_c == 0``, else ``()``."""
+        return ("u_cool",) if self.b_c == 0.0 else ()
+
+    @property
+    def u_max(self) -> np.ndarray:
+        """Upper bounds of the inputs for the MPC: 1, or 0 for an absent input [-]."""
+        return np.array([1.0, 0.0 if self.b_c == 0.0 else 1.0])
+
+    @property
+    def param_names(self) -> tuple[str, ...]:
+        """Names of :attr:`params`: ``a, b_h, b_c, q1, q2, R`` (then ``ell, T_loss`` with the loss term)."""
+        return PARAM_NAMES + (LOSS_NAMES if self.has_loss else ())
 
     # ---- matrices and views for other libraries ----
 
     @property
     def A(self) -> np.ndarray:
-        """State matrix of eq. (4), ``[[1, 0], [a, 1-a]]``."""
-        return np.array([[1.0, 0.0], [self.a, 1.0 - self.a]])
+        """State matrix of eq. (4), ``[[1 - ell, 0], [a, 1-a]]`` (``ell = 0``: the paper's integrator)."""
+        return np.array([[1.0 - self.ell, 0.0], [self.a, 1.0 - self.a]])
+
+    @property
+    def c(self) -> np.ndarray:
+        """Affine term of the dynamics, ``[ell T_loss, 0]`` [K per step] (zero without the loss term)."""
+        return np.array([self.ell * self.T_loss if self.T_loss is not None else 0.0, 0.0])
 
     @property
     def B(self) -> np.ndarray:
@@ -200,22 +288,42 @@ class LinearModel:
 
     @property
     def params(self) -> np.ndarray:
-        """The six estimated numbers ``[a, b_h, b_c, q1, q2, R]`` (``q1, q2`` = diagonal of Q)."""
-        return np.array([self.a, self.b_h, self.b_c, self.Q[0, 0], self.Q[1, 1], self.R])
+        """The estimated numbers ``[a, b_h, b_c, q1, q2, R]`` (``q1, q2`` = diagonal of Q), then
+        ``[ell, T_loss]`` with the loss term (order :attr:`param_names`)."""
+        base = np.array([self.a, self.b_h, self.b_c, self.Q[0, 0], self.Q[1, 1], self.R])
+        return np.concatenate([base, [self.ell, self.T_loss]]) if self.T_loss is not None else base
+
+    def _filter_params(self) -> np.ndarray:
+        """The likelihood filter's parameters: ``[a, b_h, b_c, q1, q2, R]`` (+ ``ell, ell T_loss``)."""
+        base = np.array([self.a, self.b_h, self.b_c, self.Q[0, 0], self.Q[1, 1], self.R])
+        return np.concatenate([base, [self.ell, self.c[0]]]) if self.has_loss else base
 
     def to_control(self):
-        """The model as a discrete python-control ``StateSpace`` with sampling time ``dt``."""
+        """The model as a discrete python-control ``StateSpace`` with sampling time ``dt``.
+
+        With the loss term the system has a third input ``"one"``, to be held at 1: its column is the affine
+        term :attr:`c` (python-control's ``StateSpace`` is linear).
+        """
         import control  # type: ignore[import-untyped]  # python-control ships no type information
 
+        if self.has_loss:
+            return control.ss(self.A, np.column_stack([self.B, self.c]), self.C, np.zeros((1, 3)), self.dt,
+                              inputs=["u_heat", "u_cool", "one"], outputs=["T_feed"], states=["x1", "x2"],
+                              name="linear_eq4_loss")
         return control.ss(self.A, self.B, self.C, np.zeros((1, 2)), self.dt, inputs=["u_heat", "u_cool"],
                           outputs=["T_feed"], states=["x1", "x2"], name="linear_eq4")
 
     def to_casadi(self) -> dict[str, ca.Function]:
-        """CasADi functions for the MPC: ``"f": (x[2], u[2]) -> x_next`` and ``"g": x -> y`` (eq. 4)."""
+        """CasADi functions for the MPC: ``"f": (x[2], u[2]) -> x_next`` and ``"g": x -> y`` (eq. 4).
+
+        With the loss term ``f`` is affine: ``x_next = A x + B u + c``.
+        """
         x = ca.SX.sym("x", 2)
         u = ca.SX.sym("u", 2)
-        # x_{k+1} = A x_k + B u_k
+        # x_{k+1} = A x_k + B u_k (+ c with the loss term)
         x_next = ca.DM(self.A) @ x + ca.DM(self.B) @ u
+        if self.has_loss:
+            x_next = x_next + ca.DM(self.c)
         # y_k = C x_k
         y = ca.DM(self.C) @ x
         return {"f": ca.Function("f", [x, u], [x_next], ["x", "u"], ["x_next"]),
@@ -238,8 +346,8 @@ class LinearModel:
         filterpy.kalman.KalmanFilter
             ``F = A``, ``B = B``, ``H = C``, ``Q = Q``, ``R = [[R]]``, ``x`` (2, 1), ``P``. Use it per
             row k as ``kf.update(y_k)`` (then ``kf.y`` = e_k, ``kf.S`` = S_k, ``kf.x`` = x_{k|k} for the
-            MPC) and ``kf.predict(u=u_k)``. ``predict`` also accepts a flat (2,) ``u`` (see
-            ``_KalmanFilterEq4``).
+            MPC) and ``kf.predict(u=u_k)``. ``predict`` also accepts a flat (2,) ``u`` and, with the loss
+            term, adds the affine term ``kf.c`` = :attr:`c` (see ``_KalmanFilterEq4``).
         """
         if x0 is None:
             if y0 is None:
@@ -256,13 +364,16 @@ class LinearModel:
         kf.R = np.array([[self.R]])
         kf.x = x0.reshape(2, 1)
         kf.P = (self.P0 if P0 is None else _spd(P0, "P0", "kalman_filter: ")).copy()
+        if self.has_loss:
+            kf.c = self.c.reshape(2, 1)
         return kf
 
     # ---- simulation ----
 
     def step(self, x: Any, u: Any) -> np.ndarray:
-        """Noise-free step of eq. (4): ``x_next = A x + B u``."""
-        return self.A @ np.asarray(x, dtype=float) + self.B @ np.asarray(u, dtype=float)
+        """Noise-free step of eq. (4): ``x_next = A x + B u`` (``+ c`` with the loss term)."""
+        x_next = self.A @ np.asarray(x, dtype=float) + self.B @ np.asarray(u, dtype=float)
+        return x_next + self.c if self.has_loss else x_next
 
     def output(self, x: Any) -> float:
         """Noise-free output of eq. (4): ``y = C x`` [degC]."""
@@ -300,8 +411,10 @@ class LinearModel:
             # n_k = L z_k with Q = L L' and z_k ~ N(0, I); n^y_k = sqrt(R) z'_k
             w = rng.standard_normal((len(u), 2)) @ np.linalg.cholesky(self.Q).T
             v = rng.standard_normal(len(u)) * math.sqrt(self.R)
+        if self.has_loss:
+            w = w + self.c  # the affine term of the loss, added to the noise once
         for k in range(len(u)):
-            # x_{k+1} = A x_k + B u_k + n_k
+            # x_{k+1} = A x_k + B u_k (+ c) + n_k
             x[k + 1] = self.A @ x[k] + self.B @ u[k] + w[k]
         # y_k = C x_k + n^y_k
         y = x[:-1, 1] + v
@@ -322,7 +435,8 @@ class LinearModel:
         P0 = self.P0 if P0 is None else _spd(P0, "P0", "innovations: ")
         out = []
         for rec in self._records(experiments, burn_in, x0):
-            s_all, o = _kf_roll(rec.n)(_s0(rec.x0, P0), rec.D, ca.repmat(ca.DM(self.params), 1, rec.n))
+            roll = _kf_roll(rec.n, True) if self.has_loss else _kf_roll(rec.n)
+            s_all, o = roll(_s0(rec.x0, P0), rec.D, ca.repmat(ca.DM(self._filter_params()), 1, rec.n))
             s_all, o = np.array(s_all), np.array(o)
             # column k of s_all is the prior of row k+1; the prior of row 0 is x0
             x_prior = np.vstack([rec.x0, s_all[0:2, :-1].T])
@@ -358,7 +472,7 @@ class LinearModel:
         P0 = self.P0 if P0 is None else _spd(P0, "P0", "log_likelihood: ")
         n = sum(rec.n - nb for rec in recs)
         # with numeric p the CasADi graph is evaluated right away (a DM comes back)
-        nll = float(_nll_expr(recs, ca.DM(self.params), P0))
+        nll = float(_nll_expr(recs, ca.DM(self._filter_params()), P0, self.has_loss))
         return -(nll + 0.5 * n * math.log(2.0 * math.pi))
 
     def predict(self, experiment: pd.DataFrame, *, burn_in: int | None = None) -> pd.DataFrame:
@@ -383,19 +497,26 @@ class LinearModel:
                              "y_one_step": inn.x_prior[:, 1], "y_open_loop": y_open})
 
     def summary(self) -> pd.DataFrame:
-        """Estimates and standard errors (if fitted) of ``a, b_h, b_c, q1, q2, R``."""
+        """Estimates and standard errors (if fitted) of :attr:`param_names` (NaN: fixed, or on an edge)."""
         se = (self.fit_info or {}).get("std_errors", {})
-        std = [np.nan if se.get(n) is None else se[n] for n in PARAM_NAMES]
-        return pd.DataFrame({"estimate": self.params, "std_error": std}, index=list(PARAM_NAMES))
+        std = [np.nan if se.get(n) is None else se[n] for n in self.param_names]
+        return pd.DataFrame({"estimate": self.params, "std_error": std}, index=list(self.param_names))
 
     # ---- persistence ----
 
     def to_dict(self) -> dict:
-        """JSON-ready fields (see :meth:`save`)."""
-        return {"kind": KIND, "format_version": FORMAT_VERSION, "equation": "paper eq. (4)",
-                "dt": self.dt, "a": self.a, "b_h": self.b_h, "b_c": self.b_c, "Q": self.Q.tolist(),
-                "R": self.R, "P0": self.P0.tolist(), "burn_in": self.burn_in,
-                "x0_rule": "x_{0|-1} = [y_0, y_0] per experiment", "fit_info": self.fit_info}
+        """JSON-ready fields (see :meth:`save`); the optional structures add ``absent_inputs``, ``loss``."""
+        d = {"kind": KIND, "format_version": FORMAT_VERSION_LOSS if self.has_loss else FORMAT_VERSION,
+             "equation": ("paper eq. (4) with the heat loss -ell (x1 - T_loss)" if self.has_loss
+                          else "paper eq. (4)"),
+             "dt": self.dt, "a": self.a, "b_h": self.b_h, "b_c": self.b_c, "Q": self.Q.tolist(),
+             "R": self.R, "P0": self.P0.tolist(), "burn_in": self.burn_in,
+             "x0_rule": "x_{0|-1} = [y_0, y_0] per experiment", "fit_info": self.fit_info}
+        if self.absent_inputs:
+            d["absent_inputs"] = list(self.absent_inputs)
+        if self.has_loss:
+            d["loss"] = {"ell": self.ell, "T_loss": self.T_loss, "units": "ell: 1 per step, T_loss: degC"}
+        return d
 
     def save(self, path: str | Path, data_files: Sequence[str | Path] = ()) -> Path:
         """Write the model as JSON (atomically), with the data files it was fitted on and their SHA-256.
@@ -445,16 +566,34 @@ class LinearModel:
         if obj.get("kind") != KIND:
             raise ValueError(f"{where}field 'kind' is {obj.get('kind')!r}, expected {KIND!r} (a file of "
                              "another model kind?)")
-        if obj.get("format_version") != FORMAT_VERSION:
-            raise ValueError(f"{where}field 'format_version' is {obj.get('format_version')!r}, expected "
-                             f"{FORMAT_VERSION}")
+        version = obj.get("format_version")
+        if version not in (FORMAT_VERSION, FORMAT_VERSION_LOSS) or isinstance(version, bool):
+            raise ValueError(f"{where}field 'format_version' is {version!r}, expected {FORMAT_VERSION} (or "
+                             f"{FORMAT_VERSION_LOSS} for a model with the heat-loss term)")
         for name in ("dt", "a", "b_h", "b_c", "Q", "R", "P0", "burn_in", "fit_info", "data_files"):
             if name not in obj:
                 raise ValueError(f"{where}field {name!r} is missing")
         model = cls.__new__(cls)
         for name in ("a", "b_h", "b_c", "Q", "R", "dt", "P0", "burn_in", "fit_info"):
             setattr(model, name, obj[name])
+        model.ell, model.T_loss = 0.0, None
+        if (version == FORMAT_VERSION_LOSS) != ("loss" in obj):
+            raise ValueError(f"{where}field 'loss': format_version {version} "
+                             + ("requires the 'loss' object" if "loss" not in obj else "has no loss term "
+                                f"(a model with the 'loss' object is format_version {FORMAT_VERSION_LOSS})"))
+        if "loss" in obj:
+            loss = obj["loss"]
+            if not isinstance(loss, dict) or not {"ell", "T_loss"} <= set(loss):
+                raise ValueError(f"{where}field 'loss': expected an object with 'ell' and 'T_loss', got "
+                                 f"{loss!r}")
+            model.ell, model.T_loss = loss["ell"], loss["T_loss"]
+            if model.T_loss is None:
+                raise ValueError(f"{where}field 'T_loss': expected a finite number, got None")
         model._check(where)
+        absent = obj.get("absent_inputs", list(model.absent_inputs))
+        if absent != list(model.absent_inputs):
+            raise ValueError(f"{where}field 'absent_inputs' is {absent!r}, but b_c = {model.b_c} means "
+                             f"{list(model.absent_inputs)} (b_c = 0 exactly marks an absent cooler)")
         files = io.check_file_records(obj["data_files"], where, verify=verify_data)
         model.data_files = files
         return model

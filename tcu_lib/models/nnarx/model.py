@@ -117,6 +117,9 @@ class NNARX(nn.Module):
                              f"have n_y={n_y} / n_u={n_u} entries")
         self.seed = seed
         self.dt = MODEL_PERIOD_S
+        #: Inputs that are zero in all training data (a heater-only unit's ``u_cool``), set by
+        #: :meth:`fit_scaling`: the network never saw them act, so the MPC keeps them at 0 (:attr:`u_max`).
+        self.absent_inputs: tuple[str, ...] = ()
         nx = self.nx
         f64 = torch.float64
         gen = torch.Generator().manual_seed(int(seed)) if seed is not None else None
@@ -156,8 +159,15 @@ class NNARX(nn.Module):
         return f"N={self.N}, hidden={self.hidden}, n_y={self.n_y}, n_u={self.n_u}, nx={self.nx}, dt={self.dt}"
 
     # ---- scaling -------------------------------------------------------------------------------------------
+    @property
+    def u_max(self) -> np.ndarray:
+        """Upper bounds of the inputs for the MPC: 1, or 0 for an absent input (:attr:`absent_inputs`)."""
+        return np.array([0.0 if n in self.absent_inputs else 1.0 for n in self.input_names])
+
     def fit_scaling(self, experiments, input_bounds: tuple | None = None) -> NNARX:
         """Fit min-max scaling of outputs and inputs on training experiments (DataFrames or (y, u) arrays).
+
+        An input that is zero in every row is recorded as absent (:attr:`absent_inputs`).
 
         bias = (max + min) / 2, scale = (max - min) / 2 per channel, over all rows of all experiments. A
         channel that is constant in the data gets scale 1 (with a warning): the network cannot learn its
@@ -174,6 +184,7 @@ class NNARX(nn.Module):
         arrays = self._arrays(experiments, "experiments")
         y = np.concatenate([a[0] for a in arrays])
         u = np.concatenate([a[1] for a in arrays])
+        self.absent_inputs = tuple(n for j, n in enumerate(self.input_names) if np.all(u[:, j] == 0.0))
         if input_bounds is not None:
             try:
                 lo, hi = (np.broadcast_to(np.asarray(b, dtype=float), (self.n_u,)) for b in input_bounds)

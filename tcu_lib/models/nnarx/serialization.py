@@ -72,7 +72,8 @@ def save(model: NNARX, path: str | Path, data_files: Sequence[str | Path] | None
         "format_version": FORMAT_VERSION,
         "architecture": model.architecture(),
         "scaling": {"method": "minmax", "fitted": model.scaling_fitted,
-                    **{n: getattr(model, n).tolist() for n in ("y_bias", "y_scale", "u_bias", "u_scale")}},
+                    **{n: getattr(model, n).tolist() for n in ("y_bias", "y_scale", "u_bias", "u_scale")},
+                    **({"absent_inputs": list(model.absent_inputs)} if model.absent_inputs else {})},
         "weights": weights,
         "weights_sha256": weights_digest(weights),
         "stability_residual": model.stability_residual(),
@@ -170,6 +171,11 @@ def load(path: str | Path, expected: dict | None = None, *, cls: type[NNARX]) ->
         for name, a in {**tensors, **scale_arrays}.items():
             getattr(model, name).copy_(torch.from_numpy(a))
     model.scaling_fitted = bool(scaling.get("fitted", False))
+    absent = scaling.get("absent_inputs", [])
+    if not (isinstance(absent, list) and set(absent) <= set(model.input_names)):
+        fail("scaling.absent_inputs", f"must be a list of input names {list(model.input_names)}, "
+                                      f"got {absent!r}")
+    model.absent_inputs = tuple(absent)
     model.seed = doc.get("seed")
     return model
 
