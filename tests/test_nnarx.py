@@ -499,7 +499,8 @@ def test_load_wrong_kind_version_checksum_scaling(saved):
         (lambda d: d["weights"]["b0"].__setitem__(0, d["weights"]["b0"][0] + 1e-9), "field 'weights_sha256'"),
         (lambda d: d["scaling"].__setitem__("y_scale", [-1.0]), r"field 'scaling.y_scale' must be > 0"),
         (lambda d: d.pop("weights"), "field 'weights' is missing"),
-        (lambda d: d["architecture"].update(dt=1.0), r"field 'architecture.dt' is 1.0, expected 6.0"),
+        (lambda d: d["architecture"].update(dt=-1.0),
+         r"field 'architecture.dt' is -1.0, expected a sampling period > 0 s"),
     ]:
         d = json.loads(json.dumps(doc))
         edit(d)
@@ -572,3 +573,17 @@ def test_an_input_zero_in_all_data_is_absent_and_the_mpc_keeps_it_at_zero(tmp_pa
     sol = mpc.solve(x, y - 5.0)
     assert np.max(np.abs(sol.u_plan[:, 1])) < 1e-12  # the bounds [0, 0], up to IPOPT's round-off
     assert mpc.step(x, y - 5.0)[1] == 0.0  # the applied input: snapped onto the bound
+
+
+def test_the_model_period_is_a_parameter(tmp_path):
+    """dt of the NNARX survives its file, and an MPC with it ticks every dt seconds; the MPC refuses a
+    period that is not a whole number of plant seconds, with the value in the message."""
+    from tcu_lib.control import MPC
+
+    m = NNARX(N=2, hidden=3, seed=0, dt=12.0)
+    assert NNARX.load(m.save(tmp_path / "nn.json")).dt == 12.0 and MPC(m, horizon=5).period_s == 12.0
+    with pytest.raises(ValueError, match=r"MPC: model\.dt is the controller period, a whole number of "
+                                         r"seconds >= 1 .* got 2\.5"):
+        MPC(NNARX(N=2, hidden=3, seed=0, dt=2.5), horizon=5)
+    with pytest.raises(ValueError, match=r"NNARX: dt must be a sampling period > 0 s, got 0"):
+        NNARX(N=2, hidden=3, dt=0)

@@ -265,6 +265,7 @@ class MPC:
             raise ValueError(f"MPC: derivatives must be one of {DERIVATIVES}, got {derivatives!r}")
         self.derivatives = derivatives
         self.strict = resolve_strict(strict)
+        self.period_s = float(model.dt)  # the model's period (the paper's 6 s)
 
         self.ocp = OCP(self.m, self.horizon, self.lam, formulation, derivatives)
         # bound_relax_factor 0: by default IPOPT relaxes every bound by 1e-8; with ~60 inputs at a bound that

@@ -77,9 +77,11 @@ class PredictionModel:
         else:
             raise ValueError(f"MPC: model must be a tcu_lib.models.linear.LinearModel or a "
                              f"tcu_lib.models.nnarx.NNARX, got {type(model).__name__}")
-        if not math.isclose(float(model.dt), MODEL_PERIOD_S):
-            raise ValueError(f"MPC: model.dt must be {MODEL_PERIOD_S:g} s (the controller period), got "
-                             f"{model.dt!r}")
+        dt = float(model.dt)
+        if not (math.isfinite(dt) and dt >= 1.0 and dt.is_integer()):
+            raise ValueError(f"MPC: model.dt is the controller period, a whole number of seconds >= 1 (the "
+                             f"plant and the modulator tick every second; the paper's {MODEL_PERIOD_S:g} s), "
+                             f"got {model.dt!r}")
         self.model = model
         fns = model.to_casadi()
         self.f, self.g, self.eta = fns["f"], fns["g"], fns.get("eta")

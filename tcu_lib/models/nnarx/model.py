@@ -69,6 +69,9 @@ class NNARX(nn.Module):
         Experiment columns of the outputs and inputs (default :data:`OUTPUT_COLUMNS`, :data:`INPUT_COLUMNS`).
     seed : int, optional
         Seed of the weight initialisation (a private ``torch.Generator``); None uses torch's global RNG.
+    dt : float, default 6.0
+        Sampling period of the model [s] (the paper's 6 s; the data must be resampled to it, and an MPC with
+        this model runs every ``dt`` seconds).
 
     Attributes
     ----------
@@ -101,7 +104,7 @@ class NNARX(nn.Module):
 
     def __init__(self, N: int = 8, hidden: int = 10, n_y: int = 1, n_u: int = 2, *,
                  output_names: Sequence[str] | None = None, input_names: Sequence[str] | None = None,
-                 seed: int | None = None):
+                 seed: int | None = None, dt: float = MODEL_PERIOD_S):
         super().__init__()
         for name, v in (("N", N), ("hidden", hidden), ("n_y", n_y), ("n_u", n_u)):
             if not isinstance(v, int | np.integer) or isinstance(v, bool) or v < 1:
@@ -116,7 +119,9 @@ class NNARX(nn.Module):
             raise ValueError(f"NNARX: output_names {self.output_names} / input_names {self.input_names} must "
                              f"have n_y={n_y} / n_u={n_u} entries")
         self.seed = seed
-        self.dt = MODEL_PERIOD_S
+        if not (isinstance(dt, int | float) and not isinstance(dt, bool) and math.isfinite(dt) and dt > 0):
+            raise ValueError(f"NNARX: dt must be a sampling period > 0 s, got {dt!r}")
+        self.dt = float(dt)
         #: Inputs that are zero in all training data (a heater-only unit's ``u_cool``), set by
         #: :meth:`fit_scaling`: the network never saw them act, so the MPC keeps them at 0 (:attr:`u_max`).
         self.absent_inputs: tuple[str, ...] = ()

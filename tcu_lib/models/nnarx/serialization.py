@@ -11,6 +11,7 @@ from __future__ import annotations
 
 import hashlib
 import json
+import math
 from collections.abc import Sequence
 from pathlib import Path
 from typing import TYPE_CHECKING, Any
@@ -137,14 +138,15 @@ def load(path: str | Path, expected: dict | None = None, *, cls: type[NNARX]) ->
     if arch.get("M", 1) != 1 or arch.get("activation", "tanh") != "tanh":
         fail("architecture.M", f"/activation are {arch.get('M')!r}/{arch.get('activation')!r}; only M=1 "
              "with tanh is supported")
-    if arch.get("dt", MODEL_PERIOD_S) != MODEL_PERIOD_S:
-        fail("architecture.dt", f"is {arch.get('dt')!r}, expected {MODEL_PERIOD_S}")
+    dt = arch.get("dt", MODEL_PERIOD_S)
+    if not (isinstance(dt, int | float) and not isinstance(dt, bool) and math.isfinite(dt) and dt > 0):
+        fail("architecture.dt", f"is {dt!r}, expected a sampling period > 0 s")
     for key, v in (expected or {}).items():
         if arch.get(key) != v:
             fail(f"architecture.{key}", f"is {arch.get(key)!r}, expected {v!r}")
     try:
         model = cls(arch["N"], arch["hidden"], arch["n_y"], arch["n_u"],
-                    output_names=arch.get("output_names"), input_names=arch.get("input_names"))
+                    output_names=arch.get("output_names"), input_names=arch.get("input_names"), dt=float(dt))
     except ValueError as exc:
         fail("architecture", f"is inconsistent: {exc}")
 

@@ -96,7 +96,7 @@ def _make_model(model_or_config, seed: int) -> NNARX:
     if not isinstance(model_or_config, dict):
         raise ValueError(f"train: model_or_config must be an NNARX or a dict of its arguments, got "
                          f"{type(model_or_config).__name__}")
-    allowed = {"N", "hidden", "n_y", "n_u", "output_names", "input_names"}
+    allowed = {"N", "hidden", "n_y", "n_u", "output_names", "input_names", "dt"}
     unknown = sorted(set(model_or_config) - allowed)
     if unknown:
         raise ValueError(f"train: model_or_config has unknown key(s) {unknown}; allowed {sorted(allowed)}")
