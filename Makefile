@@ -16,7 +16,7 @@ export OPENBLAS_NUM_THREADS := 1
 export MKL_NUM_THREADS := 1
 export PYTHONHASHSEED := 0
 
-.PHONY: help env lock paper test typecheck mutation refs bench lab strip hooks clean
+.PHONY: help env lock paper sweep test typecheck mutation refs bench lab strip hooks clean
 
 help: ## List the targets
 	@echo "TCU study: learning-based MPC of a temperature control unit"
@@ -44,6 +44,13 @@ lock: ## Re-resolve requirements.in into environment.lock (with hashes)
 # water study there). Without ROOT the committed folders are written, which only the water unit may do.
 paper: env ## Run the whole study: notebooks 01.. in order into build/, outputs to data/ models/ figures/ results/
 	$(BIN)/python -m tcu_lib.pipeline $(if $(ROOT),--root $(ROOT)) $(if $(VARIANT),-p variant $(VARIANT))
+
+# The larger grid of notebook 07 (20 seeds per map cell, 5 per front point) into build/sweep, on the committed
+# study's data and models; SCHEDULER=tcp://host:8786 runs it on your Dask cluster.
+sweep: env ## Notebook 07's sensitivity study on a larger grid, into build/sweep (see the README)
+	$(BIN)/python -m tcu_lib.pipeline notebooks/07_sensitivity.ipynb --root build/sweep \
+	  -p data_dir $(CURDIR)/data -p models_dir $(CURDIR)/models -p map_seeds 20 -p front_seeds 5 \
+	  $(if $(SCHEDULER),-p scheduler $(SCHEDULER))
 
 test: env typecheck ## Type-check tcu_lib, then run the tests, the doctests and every notebook in quick mode
 	$(BIN)/python -m pytest -n 2 --dist loadfile

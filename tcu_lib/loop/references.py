@@ -109,3 +109,43 @@ def random_steps(rng: np.random.Generator, duration_s: float, low: float, high: 
         times.append(t)
         levels.append(round(level, 1))
     return Steps(tuple(times), tuple(levels), float(duration_s))
+
+
+def random_step_sizes(rng: np.random.Generator, duration_s: float, step_min: float, step_max: float,
+                      low: float, high: float, start: float, first_hold_s: float, hold_min_s: float,
+                      hold_max_s: float, quantum_s: float = MODEL_PERIOD_S) -> Steps:
+    """Draw a step reference whose step sizes (not levels) are uniform in ``[step_min, step_max]`` [K].
+
+    A test profile rather than an identification reference: the sensitivity study asks how the controllers
+    compare as a function of the size of the steps they must follow. Each step goes up or down with equal
+    probability, and the other way when the first choice would leave ``[low, high]`` [degC]. The first level
+    ``start`` is held ``first_hold_s`` (the costs are averaged after a settling time), the later ones a hold
+    time drawn uniformly in ``[hold_min_s, hold_max_s]`` and rounded up to ``quantum_s``.
+
+    Raises
+    ------
+    ValueError
+        Sizes that do not fit the range, or holds and durations that are not positive.
+    """
+    if not (0 < step_min <= step_max and step_max <= high - low and low <= start <= high):
+        raise ValueError(f"random_step_sizes: need 0 < step_min <= step_max <= high - low and low <= start "
+                         f"<= high, got step_min={step_min}, step_max={step_max}, low={low}, high={high}, "
+                         f"start={start}")
+    if not (0 < first_hold_s < duration_s and 0 < hold_min_s <= hold_max_s):
+        raise ValueError(f"random_step_sizes: need 0 < first_hold_s < duration_s and 0 < hold_min_s <= "
+                         f"hold_max_s, got first_hold_s={first_hold_s}, duration_s={duration_s}, "
+                         f"hold_min_s={hold_min_s}, hold_max_s={hold_max_s}")
+    times, levels = [0.0], [float(start)]
+    t = float(first_hold_s)
+    while t < duration_s:
+        size = float(rng.uniform(step_min, step_max))
+        sign = 1.0 if rng.random() < 0.5 else -1.0
+        if not low <= levels[-1] + sign * size <= high:
+            sign = -sign
+        if not low <= levels[-1] + sign * size <= high:  # neither direction fits: the largest that does
+            sign = 1.0 if high - levels[-1] >= levels[-1] - low else -1.0
+            size = min(size, high - levels[-1] if sign > 0 else levels[-1] - low)
+        times.append(t)
+        levels.append(round(levels[-1] + sign * size, 1))
+        t += quantum_s * np.ceil(rng.uniform(hold_min_s, hold_max_s) / quantum_s)
+    return Steps(tuple(times), tuple(levels), float(duration_s))

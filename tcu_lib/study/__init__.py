@@ -6,5 +6,9 @@
 * :mod:`~tcu_lib.study.compare`: open-loop predictions of both models (Fig. 7);
 * :mod:`~tcu_lib.study.diagnostics`: whiteness of innovations, prediction errors;
 * :mod:`~tcu_lib.study.characterize`: the simulated plant's character, measured by running it;
-* :mod:`~tcu_lib.study.upstream`: model files checked against the data they were fitted on.
+* :mod:`~tcu_lib.study.upstream`: model files checked against the data they were fitted on;
+* the sensitivity study (notebook 07): :mod:`~tcu_lib.study.config` (one experiment, named completely, with a
+  stable key), :mod:`~tcu_lib.study.sweep` (runs on Dask, cached), :mod:`~tcu_lib.study.identify` (models per
+  condition), :mod:`~tcu_lib.study.stats` (paired bootstrap intervals), :mod:`~tcu_lib.study.sensitivity`
+  (the grids, the verdict map, the front).
 """

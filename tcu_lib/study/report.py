@@ -32,6 +32,20 @@ def to_markdown(table: pd.DataFrame) -> str:
     return "\n".join(lines) + "\n"
 
 
+def frame_markdown(df: pd.DataFrame, decimals: int = 2) -> str:
+    """Any table as Markdown: floats with ``decimals`` decimals, NaN as a dash, booleans as yes/no."""
+    def cell(v) -> str:
+        if isinstance(v, bool):
+            return "yes" if v else "no"
+        if isinstance(v, float):
+            return "–" if math.isnan(v) else f"{v:.{decimals}f}"
+        return str(v)
+
+    lines = ["| " + " | ".join(map(str, df.columns)) + " |", "|" + "---|" * len(df.columns)]
+    lines += ["| " + " | ".join(cell(v) for v in row) + " |" for row in df.itertuples(index=False)]
+    return "\n".join(lines) + "\n"
+
+
 def to_latex(table: pd.DataFrame) -> str:
     """Table 1 as a LaTeX booktabs tabular (lowest cost of each column in bold, as in the paper)."""
     best = {c: table[c].idxmin() for c in ("tracking", "energy", "total")}
@@ -90,10 +104,15 @@ def write_results(folder: str | Path, table: pd.DataFrame, solver: pd.DataFrame 
 
 README_BEGIN = "<!-- results:begin (written by notebooks/05_experiments.ipynb; do not edit by hand) -->"
 README_END = "<!-- results:end -->"
+#: The markers of the sensitivity study's block (notebook 07).
+SENSITIVITY_BEGIN = ("<!-- sensitivity:begin (written by notebooks/07_sensitivity.ipynb; do not edit by "
+                     "hand) -->")
+SENSITIVITY_END = "<!-- sensitivity:end -->"
 
 
-def update_readme(readme: str | Path, block: str) -> Path:
-    """Replace the text between :data:`README_BEGIN` and :data:`README_END` in ``readme`` with ``block``.
+def update_readme(readme: str | Path, block: str, begin: str = README_BEGIN, end: str = README_END) -> Path:
+    """Replace the text between the markers ``begin`` and ``end`` (default: notebook 05's results block,
+    :data:`README_BEGIN`, :data:`README_END`) in ``readme`` with ``block``.
 
     Raises
     ------
@@ -102,10 +121,10 @@ def update_readme(readme: str | Path, block: str) -> Path:
     """
     readme = Path(readme)
     text = readme.read_text()
-    i, j = text.find(README_BEGIN), text.find(README_END)
+    i, j = text.find(begin), text.find(end)
     if i < 0 or j < i:
-        raise ValueError(f"{readme}: results markers not found ({README_BEGIN!r} ... {README_END!r})")
-    new = text[:i + len(README_BEGIN)] + "\n" + block.strip("\n") + "\n" + text[j:]
+        raise ValueError(f"{readme}: results markers not found ({begin!r} ... {end!r})")
+    new = text[:i + len(begin)] + "\n" + block.strip("\n") + "\n" + text[j:]
     return io.write_text(readme, new)
 
 
