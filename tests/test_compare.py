@@ -49,6 +49,20 @@ def test_nnarx_predictions_equal_model_predict(experiment):
     np.testing.assert_allclose(err[0], experiment.T_feed.to_numpy()[31:38] - y_hat[1], atol=1e-12)
 
 
+def test_an_nnarx_reads_its_own_column_names(experiment):
+    """A unit's logs may name the columns otherwise: the comparison reads the model's input_names and
+    output_names, and says which column is missing."""
+    model = NNARX(N=4, hidden=5, seed=3).fit_scaling([experiment])
+    renamed = experiment.rename(columns={"T_feed": "TT101", "u_heat": "heater", "u_cool": "valve"})
+    other = NNARX(N=4, hidden=5, seed=3, output_names=["TT101"], input_names=["heater", "valve"])
+    other.fit_scaling([renamed])
+    _, a = open_loop_errors(model, experiment, 7, starts=[4, 30])
+    _, b = open_loop_errors(other, renamed, 7, starts=[4, 30])
+    np.testing.assert_array_equal(a, b)
+    with pytest.raises(ValueError, match=r"lacks column\(s\) \['TT101', 'heater', 'valve'\] that the NNARX"):
+        open_loop_predictions(other, experiment, 7, starts=[4])
+
+
 def test_default_starts_cover_every_full_window(experiment):
     m = LinearModel(a=0.4, b_h=0.8, b_c=-2.0, Q=np.diag([0.01, 0.004]), R=0.01)
     starts, err = open_loop_errors(m, experiment, 20)

@@ -35,6 +35,27 @@ def filtered_states(model: LinearModel, df: pd.DataFrame) -> np.ndarray:
     return np.asarray(means, dtype=float)[:, :, 0]
 
 
+def columns(model, df: pd.DataFrame) -> tuple[str, list[str]]:
+    """The output column and the input columns ``model`` reads from ``df``: an NNARX its own
+    ``output_names`` / ``input_names`` (a unit's logs may name them otherwise), eq. (4) ``T_feed`` and
+    ``u_heat, u_cool``.
+
+    Raises
+    ------
+    ValueError
+        ``df`` lacks one of them (the message names the columns and the model's names).
+    """
+    if isinstance(model, NNARX):
+        y, u = model.output_names[0], list(model.input_names)
+    else:
+        y, u = "T_feed", ["u_heat", "u_cool"]
+    missing = [c for c in [y, *u] if c not in df]
+    if missing:
+        raise ValueError(f"open-loop comparison: the experiment lacks column(s) {missing} that the "
+                         f"{type(model).__name__} reads (output {y!r}, inputs {u})")
+    return y, u
+
+
 def window_starts(models, df: pd.DataFrame, horizon: int) -> np.ndarray:
     """The start rows from which every model of ``models`` predicts a full window of ``horizon`` steps:
     from the largest NNARX history N on (the linear model needs none), to ``len(df) - horizon - 1``; so
@@ -72,7 +93,7 @@ def open_loop_predictions(model, df: pd.DataFrame, horizon: int,
     if starts.size == 0 or starts.min() < 0 or starts.max() + horizon > n - 1:
         raise ValueError(f"open_loop_predictions: start rows must lie in [0, {n - 1 - horizon}] (a full "
                          f"window of {horizon} measured steps must follow)")
-    u = df[["u_heat", "u_cool"]].to_numpy(dtype=float)
+    u = df[columns(model, df)[1]].to_numpy(dtype=float)
     idx = starts[:, None] + np.arange(horizon)[None, :]  # (W, h) rows of u_k .. u_{k+h-1}
     if isinstance(model, LinearModel):
         x = filtered_states(model, df)[starts]  # (W, 2)
@@ -96,6 +117,6 @@ def open_loop_predictions(model, df: pd.DataFrame, horizon: int,
 def open_loop_errors(model, df: pd.DataFrame, horizon: int, starts=None) -> tuple[np.ndarray, np.ndarray]:
     """Errors :math:`y_{k+j} - \\hat y_{k+j}` of :func:`open_loop_predictions`, shape (W, horizon)."""
     starts, y_hat = open_loop_predictions(model, df, horizon, starts)
-    y = df["T_feed"].to_numpy(dtype=float)
+    y = df[columns(model, df)[0]].to_numpy(dtype=float)
     idx = starts[:, None] + 1 + np.arange(horizon)[None, :]
     return starts, y[idx] - y_hat
