@@ -1,5 +1,6 @@
 """The sensitivity study's grids and analyses (the sweep itself: tests/test_sweep.py)."""
 
+import numpy as np
 import pandas as pd
 import pytest
 
@@ -73,3 +74,23 @@ def test_select_names_missing_runs():
     cfg = sens.ExperimentConfig("PI")
     with pytest.raises(ValueError, match=r"select: 1 configuration\(s\) not in the sweep table"):
         sens.select(t, [cfg])
+
+
+def test_the_overshooting_pi_overshoots_about_2_K():
+    """PI_OVERSHOOT's comment, measured: after each step of the study profile (plant seed 7) the feed
+    temperature passes the new level by 2.1 K on average (ours: 0.3 K). Band 1.5-2.7 K."""
+    from tcu_lib.loop.pi import PIController
+    from tcu_lib.study import experiments as ex
+
+    prof = ex.experiment_profile()
+
+    def mean_overshoot(Kp, Ki):
+        log = ex.run(PIController(Kp=Kp, Ki=Ki), prof, 7)
+        over = []
+        for t0, a, b in zip(prof.times[1:], prof.levels[:-1], prof.levels[1:], strict=True):
+            seg = log[(log.t >= t0) & (log.t < t0 + 360)]
+            over.append(float(((seg.T_feed - b) * np.sign(b - a)).max()))
+        return np.mean(over)
+
+    assert 1.5 <= mean_overshoot(*sens.PI_OVERSHOOT) <= 2.7
+    assert mean_overshoot(0.4, 0.002) < 0.5

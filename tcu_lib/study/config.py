@@ -228,8 +228,9 @@ def _model_from_text(sha: str, text: str) -> LinearModel | NNARX:
 
 def make_controller(config: ExperimentConfig, model_text: str = "") -> Controller:
     """A fresh controller of ``config`` (the model given as its file's text)."""
-    if config.controller == "PI":
-        return PIController(Kp=config.Kp, Ki=config.Ki, cooler=unit_params(config.variant).cooler)
+    if config.controller == "PI":  # a unit without a cooler is never asked to cool
+        cooler = unit_params(config.variant, dict(config.overrides)).cooler
+        return PIController(Kp=config.Kp, Ki=config.Ki, cooler=cooler)
     model = _model_from_text(config.model, model_text)
     linear = config.controller in (ex.LINEAR_MLE, ex.LINEAR_ALS)
     if linear != isinstance(model, LinearModel):
