@@ -38,6 +38,7 @@ lock: ## Re-resolve requirements.in into environment.lock (with hashes)
 	@test -x build/lock-env/bin/uv || { $(PYTHON) -m venv build/lock-env && build/lock-env/bin/pip install --quiet uv 2>&1 | { $(QUIET); }; }
 	build/lock-env/bin/uv pip compile --quiet --python-version 3.11.7 --generate-hashes \
 	  $$(test -d /opt/wheels && echo --find-links /opt/wheels) requirements.in -o environment.lock
+	$(BIN)/python tests/lock_extras.py environment.lock  # pins for extras such as urllib3[socks]
 	@echo "==> environment.lock updated; run 'make env'"
 
 # `make paper VARIANT=oil ROOT=build/oil`: the study of another unit into its own folder (ROOT alone: the
