@@ -17,15 +17,21 @@ Everything is measured in this process, the chosen formulation and the paper-lik
   start`` (without that start: the price of the multi-start), ``lifted, CasADi derivatives`` (the same problem
   with CasADi's own automatic derivatives instead of :mod:`tcu_lib.control.lifted`), ``lifted, primal warm
   start`` (ablation), ``multiple shooting (paper-like)``: every state a variable, CasADi's own SX derivatives,
-  the paper's primal warm start only;
+  the paper's primal warm start only; for the linear MPC also ``QP, hpipm`` and ``QP, qpOASES``: the same
+  condensed problem handed to a QP solver (:mod:`tcu_lib.control.qp`), compared with the IPOPT row by the
+  closed-loop costs (within 0.1 %: the plans differ along degenerate directions, and a 1e-4 difference moves a
+  modulator pulse, so the inputs are not identical);
 * columns: per tick, the logged ``solve_time`` (the whole tick: estimation, equilibrium, solve, which is what
-  the 3 s budget sees), IPOPT iterations, budget overruns, fallbacks, relaxed terminal constraints,
+  the 3 s budget sees) with median, p90, p99 and max, the median of ``MPC.solve`` alone, solver iterations,
+  budget overruns, fallbacks, relaxed terminal constraints,
   the largest terminal multiplier of the feasible solves (the exact penalty needs rho = 1e4 above it), and
   the closed-loop cost of the paper's table (mean over t >= 600 s of (y - r)^2 and 50 (u_heat + u_cool));
 * largest feasible steps (:func:`tcu_lib.control.largest_feasible_step`) of both models from 40 and 60 degC.
 
 Targets: NN-MPC median <= 10 ms, p90 <= 25 ms, max <= 300 ms, no budget overrun, median at
-least 5x below the paper-like formulation; linear MPC median <= 5 ms. Timings on a shared machine vary by
+least 5x below the paper-like formulation; linear MPC median <= 5 ms. The solver-speed targets (NN-MPC median
+<= 1 ms, p99 <= 10 ms, max <= 30 ms; linear MPC on a QP solver median <= 0.3 ms) are printed as checks too.
+Timings on a shared machine vary by
 10-20 % between runs; the ratios measured in one run are steadier.
 
 Run: ``.venv/bin/python benchmarks/bench_mpc.py [--quick]`` (about 2 minutes; ``--quick``: 300 training
@@ -62,8 +68,11 @@ CONFIGS = {  # row label -> MPC keyword arguments
     "multiple shooting (paper-like)": {"formulation": "multiple_shooting", "dual_warm_start": False,
                                        "second_guess": False},
 }
+CONFIGS.update({"QP, hpipm": {"qp_solver": "hpipm"}, "QP, qpOASES": {"qp_solver": "qpoases"}})
 #: Rows timed for the NN-MPC only (the linear MPC's problem is a convex QP with constant derivatives).
 NN_ONLY = ("lifted, single start", "lifted, CasADi derivatives", "lifted, primal warm start")
+#: Rows for the linear MPC only (its problem is a QP; the NNARX's is not).
+LINEAR_ONLY = ("QP, hpipm", "QP, qpOASES")
 
 
 def nnarx_model(epochs: int):
@@ -89,7 +98,9 @@ def closed_loop(model, kwargs: dict, duration: int) -> dict:
     st = 1e3 * ticks.solve_time.to_numpy()
     feasible = ticks[(ticks.success == 1.0) & (ticks.terminal_relaxed == 0.0)]
     late = log[log.t >= 600.0]
-    return {"ticks": len(ticks), "median": np.median(st), "p90": np.percentile(st, 90), "max": st.max(),
+    return {"ticks": len(ticks), "median": np.median(st), "p90": np.percentile(st, 90),
+            "p99": np.percentile(st, 99), "max": st.max(),
+            "solve_med": 1e3 * float(ticks.ipopt_time.median()),
             "it_med": np.median(ticks.iterations), "it_max": ticks.iterations.max(),
             "overruns": int((ticks.fallback.to_numpy() & Fallback.BUDGET_OVERRUN != 0).sum()),
             "fallbacks": int((ticks.fallback != 0).sum()), "relaxed": int(ticks.terminal_relaxed.sum()),
@@ -113,8 +124,8 @@ def main() -> None:
     rows = []
     for mname, model in (("NN-MPC", nn), ("linear MPC", LINEAR)):
         for label, kwargs in CONFIGS.items():
-            if mname == "linear MPC" and label in NN_ONLY:
-                continue  # the linear MPC's lifted problem is a convex QP with constant derivatives
+            if (mname == "linear MPC" and label in NN_ONLY) or (mname == "NN-MPC" and label in LINEAR_ONLY):
+                continue  # NN_ONLY: ablations of the NNARX problem; LINEAR_ONLY: QP solvers
             rows.append({"controller": mname, "formulation": label, **closed_loop(model, kwargs, duration)})
             r = rows[-1]
             print(f"  {mname:10s} {label:32s} median {r['median']:6.1f} ms  max {r['max']:6.1f} ms",
@@ -122,13 +133,15 @@ def main() -> None:
     df = pd.DataFrame(rows)
 
     print("\n### Closed-loop MPC timing (per 6 s tick: estimation and `MPC.step`)\n")
-    print("| controller | formulation | ticks | median [ms] | p90 [ms] | max [ms] | IPOPT it. median / max | "
-          "overruns | fallbacks | relaxed | max abs lambda_term (feasible) | tracking [K^2] | energy | "
-          "build [s] |")
-    print("|---|---|---:|---:|---:|---:|---:|---:|---:|---:|---:|---:|---:|---:|")
+    print("| controller | formulation | ticks | median [ms] | p90 [ms] | p99 [ms] | max [ms] | "
+          "solve median [ms] | iterations median / max | overruns | fallbacks | relaxed | "
+          "max abs lambda_term (feasible) | "
+          "tracking [K^2] | energy | build [s] |")
+    print("|---|---|---:|---:|---:|---:|---:|---:|---:|---:|---:|---:|---:|---:|---:|---:|")
     for r in rows:
-        print(f"| {r['controller']} | {r['formulation']} | {r['ticks']} | {r['median']:.1f} | "
-              f"{r['p90']:.1f} | {r['max']:.1f} | {r['it_med']:.0f} / {r['it_max']:.0f} | {r['overruns']} | "
+        print(f"| {r['controller']} | {r['formulation']} | {r['ticks']} | {r['median']:.2f} | "
+              f"{r['p90']:.1f} | {r['p99']:.1f} | {r['max']:.1f} | {r['solve_med']:.2f} | "
+              f"{r['it_med']:.0f} / {r['it_max']:.0f} | {r['overruns']} | "
               f"{r['fallbacks']} | {r['relaxed']} | {r['lam_max']:.0f} | {r['tracking']:.2f} | "
               f"{r['energy']:.2f} | "
               f"{r['build_s']:.2f} |")
@@ -148,6 +161,15 @@ def main() -> None:
     print(f"\nmedian ratio paper-like / chosen: NN-MPC {ratio_nn:.1f}x, linear MPC {ratio_lin:.1f}x")
     print(f"median ratio CasADi derivatives / hand-written (lifted NN-MPC): {ratio_ad:.2f}x "
           f"(p90 {nn_ad['p90'] / nn_c['p90']:.2f}x, max {nn_ad['max'] / nn_c['max']:.2f}x)")
+    qp_rows = {f: pick("linear MPC", f) for f in LINEAR_ONLY}
+    qp_dev = {}
+    for f, q in qp_rows.items():
+        qp_dev[f] = max(abs(q["tracking"] / li_c["tracking"] - 1.0), abs(q["energy"] / li_c["energy"] - 1.0))
+        print(f"linear MPC, {f}: median {li_c['median'] / q['median']:.2f}x faster per tick than IPOPT "
+              f"({q['median']:.2f} against {li_c['median']:.2f} ms; MPC.solve alone {q['solve_med']:.2f} "
+              f"against {li_c['solve_med']:.2f} ms), closed-loop costs within {100 * qp_dev[f]:.3f} % of "
+              f"IPOPT's")
+    best_qp = min(qp_rows.values(), key=lambda q: q["median"])
 
     print("\n### Largest step the hard terminal equality allows (horizon 30 x 6 s)\n")
     print("| model | from [degC] | up [K] | down [K] |")
@@ -165,7 +187,15 @@ def main() -> None:
               ("NN-MPC median >= 5x faster than paper-like", ratio_nn >= 5.0),
               ("linear MPC median <= 5 ms", li_c["median"] <= 5.0),
               (f"rho = {RHO:g} above the terminal multipliers of feasible solves",
-               max(nn_c["lam_max"], li_c["lam_max"]) < RHO)]
+               max(nn_c["lam_max"], li_c["lam_max"]) < RHO),
+              *([] if args.quick else [  # quick: 300 s of costs, too short for a 0.1 % comparison
+                  ("linear MPC on a QP solver: closed-loop costs within 0.1 % of IPOPT's",
+                   max(qp_dev.values()) <= 1e-3)]),
+              ("solver speed: NN-MPC median <= 1 ms", nn_c["median"] <= 1.0),
+              ("solver speed: NN-MPC p99 <= 10 ms", nn_c["p99"] <= 10.0),
+              ("solver speed: NN-MPC max <= 30 ms", nn_c["max"] <= 30.0),
+              (f"solver speed: linear MPC on a QP solver median <= 0.3 ms ({best_qp['formulation']})",
+               best_qp["median"] <= 0.3)]
     print("\n" + "\n".join(f"{'PASS' if ok else 'FAIL'}  {name}" for name, ok in checks))
 
 

@@ -21,5 +21,5 @@ STATUS_CODES = {
     "Invalid_Number_Detected": -13, "Unrecoverable_Exception": -100, "NonIpopt_Exception_Thrown": -101,
     "Insufficient_Memory": -102, "Internal_Error": -199,
     "nonfinite_state": 101, "nonfinite_model_output": 102, "nonfinite_solution": 103, "exception": 104,
-    "not_solved": 105, "unknown": 199,
+    "not_solved": 105, "qp_failed": 106, "unknown": 199,
 }

@@ -120,6 +120,8 @@ from .estimators import HistoryEstimator, KalmanEstimator
 from .ipopt import IPOPT_QUIET, STATUS_CODES, SUCCESS_STATUSES
 from .ocp import DERIVATIVES, FORMULATIONS, OCP
 from .prediction import PredictionModel
+from .qp import qp_solver as build_qp_solver
+from .qp import qp_status
 from .solution import TERMINAL_TOL, MPCSolution
 from .starts import toward_target
 
@@ -185,6 +187,9 @@ class MPC:
     derivatives : {"hand", "casadi"}
         Derivatives of the lifted NNARX problem: hand-written in matrix form (:mod:`tcu_lib.control.lifted`,
         default) or CasADi's automatic ones (the same values; ``benchmarks/bench_mpc.py`` times both).
+    qp_solver : {None, "hpipm", "qpoases"}
+        Linear model only: solve eq. (16), a convex QP, with this QP solver instead of IPOPT
+        (:mod:`tcu_lib.control.qp`; one solve per tick, no second guess). None (default): IPOPT.
     ipopt_options : dict, optional
         Extra IPOPT options (names without the ``ipopt.`` prefix) for every solve.
     strict : bool, optional
@@ -230,7 +235,8 @@ class MPC:
                  second_guess: bool = True, multi_start: bool | None = None, max_iter: int = 1000,
                  max_wall_time: float = 2.5,
                  tol: float = 1e-8, r_range: tuple[float, float] | None = None,
-                 derivatives: str = "hand", ipopt_options: dict | None = None, strict: bool | None = None):
+                 derivatives: str = "hand", qp_solver: str | None = None, ipopt_options: dict | None = None,
+                 strict: bool | None = None):
         self.m = PredictionModel(model)
         self.model = model
         if not isinstance(horizon, int | np.integer) or isinstance(horizon, bool) or horizon < 1:
@@ -267,6 +273,10 @@ class MPC:
         self.strict = resolve_strict(strict)
         self.period_s = float(model.dt)  # the model's period (the paper's 6 s)
 
+        if qp_solver is not None and self.m.kind != "linear":
+            raise ValueError(f"MPC: qp_solver applies to the linear model (eq. 16 with eq. 4 is a QP); the "
+                             f"NNARX problem is a nonconvex NLP, got qp_solver={qp_solver!r}")
+        self.qp_solver = qp_solver
         self.ocp = OCP(self.m, self.horizon, self.lam, formulation, derivatives)
         # bound_relax_factor 0: by default IPOPT relaxes every bound by 1e-8; with ~60 inputs at a bound that
         # moves the terminal state by ~5e-7 K (measured against an exact QP solver). Unrelaxed, u stays inside
@@ -288,8 +298,15 @@ class MPC:
                                                             "slack_bound_frac", "mult_bound_push")}}
         warm.update({f"ipopt.{k}": v for k, v in (ipopt_options or {}).items()})
         tag = f"mpc_{self.m.kind}_{formulation}"
-        self._solver_cold = ca.nlpsol(f"{tag}_cold", "ipopt", self.ocp.nlp, cold)
-        self._solver_warm = ca.nlpsol(f"{tag}_warm", "ipopt", self.ocp.nlp, warm) if dual_warm_start else None
+        self._solver_warm: Any
+        if qp_solver is not None:
+            # a convex QP: one optimum, so no warm start of multipliers and no second start
+            self._solver_cold = build_qp_solver(f"{tag}_{qp_solver}", qp_solver, self.ocp.nlp)
+            self._solver_warm, self.second_guess, self.multi_start = None, False, False
+        else:
+            self._solver_cold = ca.nlpsol(f"{tag}_cold", "ipopt", self.ocp.nlp, cold)
+            self._solver_warm = (ca.nlpsol(f"{tag}_warm", "ipopt", self.ocp.nlp, warm) if dual_warm_start
+                                 else None)
         self._eq_solver = EquilibriumSolver(self.m, self.lam)
         self._eq_cache: OrderedDict[float, Equilibrium] = OrderedDict()
         self.reset()
@@ -443,7 +460,10 @@ class MPC:
             try:
                 sol = solver(**args)
                 stats = solver.stats()
-                status, iters = str(stats["return_status"]), int(stats["iter_count"])
+                if self.qp_solver is not None:
+                    status, iters = qp_status(stats)
+                else:
+                    status, iters = str(stats["return_status"]), int(stats["iter_count"])
             except RuntimeError:  # CasADi raises when a function evaluation fails inside IPOPT
                 sol, status, iters = None, "exception", 0
             n_solves += 1
