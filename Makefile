@@ -15,6 +15,15 @@ export OMP_NUM_THREADS := 1
 export OPENBLAS_NUM_THREADS := 1
 export MKL_NUM_THREADS := 1
 export PYTHONHASHSEED := 0
+# One instruction set on every x86-64 machine: numpy, OpenBLAS, torch (ATen, MKL) choose their kernels by the
+# CPU, and AVX-512 kernels round differently in the last bit from AVX2 ones (measured: the committed data set,
+# made on an AVX2 machine, differed from a run on an AVX-512 machine in the 16th digit of the cooler's heat
+# flow). Pinned to AVX2, which every machine of this project's kind has, the study's bytes are the same on all.
+export OPENBLAS_CORETYPE := Haswell
+export NPY_DISABLE_CPU_FEATURES := X86_V4 AVX512_ICL AVX512_SPR
+export ATEN_CPU_CAPABILITY := avx2
+export MKL_CBWR := AVX2
+export ONEDNN_MAX_CPU_ISA := AVX2
 
 .PHONY: help env lock paper sweep test typecheck mutation refs bench lab strip hooks clean
 
@@ -70,7 +79,11 @@ mutation: env ## Mutation run on the modulator, the PI and the metrics (mutmut, 
 refs: env ## Regenerate the stored reference trajectories of tests/reference (after an intended change)
 	$(BIN)/python tests/reference/make_reference.py
 
-bench: env ## Run the speed benchmarks (tables and ratios; no assertions)
+BENCH_SITE := build/bench-site
+bench: env ## Run the speed benchmarks (tables and ratios; no assertions); do-mpc goes to build/bench-site
+	@test -d $(BENCH_SITE)/do_mpc || $(BIN)/pip install --quiet --no-deps --target $(BENCH_SITE) \
+	  $$($(BIN)/python -c 'import tomllib; print(*tomllib.load(open("pyproject.toml", "rb"))["project"]["optional-dependencies"]["bench"])') \
+	  2>&1 | { $(QUIET); }
 	@for b in benchmarks/bench_*.py; do echo "==> $$b"; $(BIN)/python $$b; done
 
 strip: env ## Strip outputs and execution counts from notebooks/*.ipynb (what the git filter does on commit)

@@ -26,6 +26,8 @@ Everything is measured in this process, the chosen formulation and the paper-lik
   budget overruns, fallbacks, relaxed terminal constraints,
   the largest terminal multiplier of the feasible solves (the exact penalty needs rho = 1e4 above it), and
   the closed-loop cost of the paper's table (mean over t >= 600 s of (y - r)^2 and 50 (u_heat + u_cool));
+* peer: ``do-mpc`` (the same OCP and the same trained NNARX written in do-mpc, :mod:`dompc_peer`; installed by
+  ``make bench`` into ``build/bench-site``, outside the study's environment; skipped with a note if absent);
 * largest feasible steps (:func:`tcu_lib.control.largest_feasible_step`) of both models from 40 and 60 degC.
 
 Targets: NN-MPC median <= 10 ms, p90 <= 25 ms, max <= 300 ms, no budget overrun, median at
@@ -43,10 +45,12 @@ from __future__ import annotations
 import argparse
 import os
 import time
+import warnings
 
 import numpy as np
 import pandas as pd
 import torch
+from dompc_peer import DoMPCController, import_do_mpc
 
 from tcu_lib.control import MPC, RHO, largest_feasible_step
 from tcu_lib.data import dataset, resample
@@ -73,6 +77,8 @@ CONFIGS.update({"QP, hpipm": {"qp_solver": "hpipm"}, "QP, qpOASES": {"qp_solver"
 NN_ONLY = ("lifted, single start", "lifted, CasADi derivatives", "lifted, primal warm start")
 #: Rows for the linear MPC only (its problem is a QP; the NNARX's is not).
 LINEAR_ONLY = ("QP, hpipm", "QP, qpOASES")
+#: Row of the peer toolbox (benchmarks/dompc_peer.py).
+PEER = "do-mpc 5.1.2, same OCP"
 
 
 def nnarx_model(epochs: int):
@@ -88,10 +94,10 @@ def nnarx_model(epochs: int):
     return res.model
 
 
-def closed_loop(model, kwargs: dict, duration: int) -> dict:
-    """One closed-loop run; statistics of the MPC ticks."""
+def closed_loop(model, kwargs: dict, duration: int, factory=MPC) -> dict:
+    """One closed-loop run of ``factory(model, **kwargs)``; statistics of the MPC ticks."""
     t_build = time.perf_counter()
-    mpc = MPC(model, **kwargs)
+    mpc = factory(model, **kwargs)
     t_build = time.perf_counter() - t_build
     log = run_closed_loop(TCUPlant(seed=1, T0=40.0), mpc, REFERENCE, duration, delay="measured", budget_s=3.0)
     ticks = log[log.t % mpc.period_s == 0]
@@ -107,6 +113,28 @@ def closed_loop(model, kwargs: dict, duration: int) -> dict:
             "lam_max": float(feasible.lam_terminal.max()),
             "tracking": float(((late.T_feed - late.r) ** 2).mean()),
             "energy": float((50.0 * (late.u_heat + late.u_cool)).mean()), "build_s": t_build}
+
+
+def peer_agreement(model) -> tuple[float, float]:
+    """do-mpc solves the same OCP: its first plan from rest at 5 (state, reference) pairs against the chosen
+    MPC's (IPOPT tol 1e-10); (max |u difference|, max relative difference of the stage costs of eq. 16a).
+    The l1 terminal penalty is left out of the comparison: do-mpc's IPOPT relaxes bounds by 1e-8, which
+    leaves terminal violations of a few 1e-6 K, times rho = 1e4."""
+    du, dj = 0.0, 0.0
+    for T, r in ((40.0, 45.0), (50.0, 47.0), (45.0, 52.0), (60.0, 56.0), (40.0, 55.0)):
+        peer = DoMPCController(model)
+        x = peer.ref.equilibrium(T).x
+        peer.step(x, r)
+        U = np.array([np.array(peer.mpc.opt_x_num["_u", k, 0]).ravel() for k in range(peer.horizon)])
+        ours = MPC(model, tol=1e-10)
+        sol = ours.solve(x, r)
+        eq = ours.equilibrium(r)
+        p = ours.ocp.param(x, r, eq.x, ours.rho, 1.0)
+        stage = [float(ours.ocp.evaluate(ours.ocp.guess(x, plan, eq, False), p)[2])
+                 for plan in (U, sol.u_plan)]
+        du = max(du, float(np.abs(U - sol.u_plan).max()))
+        dj = max(dj, abs(stage[0] / stage[1] - 1.0))
+    return du, dj
 
 
 def main() -> None:
@@ -130,6 +158,15 @@ def main() -> None:
             r = rows[-1]
             print(f"  {mname:10s} {label:32s} median {r['median']:6.1f} ms  max {r['max']:6.1f} ms",
                   flush=True)
+    have_peer = import_do_mpc() is not None
+    if have_peer:
+        with warnings.catch_warnings():  # do-mpc applies numpy functions to CasADi symbols (its own code)
+            warnings.simplefilter("ignore", FutureWarning)
+            rows.append({"controller": "NN-MPC", "formulation": PEER, **closed_loop(nn, {}, duration,
+                                                                                      DoMPCController)})
+        print(f"  NN-MPC     {PEER:32s} median {rows[-1]['median']:6.1f} ms  max {rows[-1]['max']:6.1f} ms")
+    else:
+        print(f"  {PEER}: not installed (make bench puts it into build/bench-site); row skipped")
     df = pd.DataFrame(rows)
 
     print("\n### Closed-loop MPC timing (per 6 s tick: estimation and `MPC.step`)\n")
@@ -161,6 +198,18 @@ def main() -> None:
     print(f"\nmedian ratio paper-like / chosen: NN-MPC {ratio_nn:.1f}x, linear MPC {ratio_lin:.1f}x")
     print(f"median ratio CasADi derivatives / hand-written (lifted NN-MPC): {ratio_ad:.2f}x "
           f"(p90 {nn_ad['p90'] / nn_c['p90']:.2f}x, max {nn_ad['max'] / nn_c['max']:.2f}x)")
+    if have_peer:
+        with warnings.catch_warnings():
+            warnings.simplefilter("ignore", FutureWarning)
+            peer_du, peer_dj = peer_agreement(nn)
+        print(f"do-mpc and the chosen MPC on the same OCP, first plans from 5 states: max |u difference| "
+              f"{peer_du:.1e}, stage costs within {peer_dj:.1e} relative")
+        peer = pick("NN-MPC", PEER)
+        ratio_peer = peer["median"] / nn_c["median"]
+        print(f"median ratio do-mpc / chosen (NN-MPC): {ratio_peer:.1f}x "
+              f"(p90 {peer['p90'] / nn_c['p90']:.1f}x, "
+              f"max {peer['max'] / nn_c['max']:.1f}x); closed-loop costs: do-mpc {peer['tracking']:.2f} + "
+              f"{peer['energy']:.2f}, chosen {nn_c['tracking']:.2f} + {nn_c['energy']:.2f}")
     qp_rows = {f: pick("linear MPC", f) for f in LINEAR_ONLY}
     qp_dev = {}
     for f, q in qp_rows.items():
@@ -195,7 +244,10 @@ def main() -> None:
               ("solver speed: NN-MPC p99 <= 10 ms", nn_c["p99"] <= 10.0),
               ("solver speed: NN-MPC max <= 30 ms", nn_c["max"] <= 30.0),
               (f"solver speed: linear MPC on a QP solver median <= 0.3 ms ({best_qp['formulation']})",
-               best_qp["median"] <= 0.3)]
+               best_qp["median"] <= 0.3),
+              *([("do-mpc solves the same OCP (first plans within 1e-5)", peer_du <= 1e-5),
+                 ("solver speed: NN-MPC median >= 30x faster than do-mpc", ratio_peer >= 30.0)] if have_peer
+                else [])]
     print("\n" + "\n".join(f"{'PASS' if ok else 'FAIL'}  {name}" for name, ok in checks))
 
 
