@@ -18,12 +18,13 @@ export PYTHONHASHSEED := 0
 # One instruction set on every x86-64 machine: numpy, OpenBLAS, torch (ATen, MKL) choose their kernels by the
 # CPU, and AVX-512 kernels round differently in the last bit from AVX2 ones (measured: the committed data set,
 # made on an AVX2 machine, differed from a run on an AVX-512 machine in the 16th digit of the cooler's heat
-# flow). Pinned to AVX2, which every machine of this project's kind has, the study's bytes are the same on all.
+# flow). Pinned to AVX2, which every machine of this project's kind has, the study's bytes are the same on all
+# (checked on an AVX-512 machine: data and NNARX as committed). MKL_ENABLE_INSTRUCTIONS caps MKL's dispatch;
+# MKL_CBWR=AVX2 would not do: it switches MKL to other algorithms (a different NNARX in the last bits).
 export OPENBLAS_CORETYPE := Haswell
 export NPY_DISABLE_CPU_FEATURES := X86_V4 AVX512_ICL AVX512_SPR
 export ATEN_CPU_CAPABILITY := avx2
-export MKL_CBWR := AVX2
-export ONEDNN_MAX_CPU_ISA := AVX2
+export MKL_ENABLE_INSTRUCTIONS := AVX2
 
 .PHONY: help env lock paper sweep test typecheck mutation refs bench lab strip hooks clean
 

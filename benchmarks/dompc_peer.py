@@ -34,6 +34,7 @@ import importlib
 import math
 import sys
 import time
+import warnings
 from pathlib import Path
 from typing import Any
 
@@ -53,7 +54,9 @@ def import_do_mpc() -> Any | None:
     if BENCH_SITE.is_dir() and str(BENCH_SITE) not in sys.path:
         sys.path.append(str(BENCH_SITE))
     try:
-        return importlib.import_module("do_mpc")
+        with warnings.catch_warnings():  # its notes that the optional ONNX and OPC UA parts are absent
+            warnings.simplefilter("ignore", UserWarning)
+            return importlib.import_module("do_mpc")
     except ModuleNotFoundError:
         return None
 
@@ -129,7 +132,8 @@ class DoMPCController:
         self.event, self.fallback = "", Fallback.NONE
         if x is None:
             self.event, self.fallback = "no state", Fallback.SAFE_INPUT
-            self.info = {"solve_time": time.perf_counter() - t0, "success": 0.0, "iterations": 0.0}
+            self.info = {"solve_time": time.perf_counter() - t0, "ipopt_time": math.nan, "success": 0.0,
+                         "iterations": 0.0}
             return 0.0, 0.0
         if r != self._target:
             self._set_target(float(r))
@@ -138,13 +142,15 @@ class DoMPCController:
             self.mpc.x0 = x0
             self.mpc.set_initial_guess()
             self._started = True
+        t_solve = time.perf_counter()
         u = np.asarray(self.mpc.make_step(x0), dtype=float).ravel()
+        t_solve = time.perf_counter() - t_solve
         stats = self.mpc.solver_stats
         ok = bool(stats.get("success", False))
         if not ok:
             self.event = f"do-mpc: {stats.get('return_status')}"
         u = snap_inputs(np.where(np.isfinite(u), u, 0.0))
-        self.info = {"solve_time": time.perf_counter() - t0, "success": float(ok),
+        self.info = {"solve_time": time.perf_counter() - t0, "ipopt_time": t_solve, "success": float(ok),
                      "iterations": float(stats.get("iter_count", math.nan)), "terminal_relaxed": math.nan,
                      "lam_terminal": math.nan}
         return float(u[0]), float(u[1])

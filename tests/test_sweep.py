@@ -8,6 +8,7 @@ from __future__ import annotations
 
 import json
 import os
+import re
 import signal
 import subprocess
 import sys
@@ -171,3 +172,11 @@ def test_a_killed_sweep_resumes_where_it_stopped(reference, tmp_path):
     result = sweep.run_sweep(MANY, TEXTS, tmp_path, n_workers=2, progress=False)
     assert result.cached == done and result.computed == len(MANY) - done
     pd.testing.assert_frame_equal(result.table, one.table.iloc[len(CONFIGS):].reset_index(drop=True))
+
+
+def test_the_workers_environment_is_makes():
+    """A LocalCluster worker gets what the Makefile exports for every run (threads and CPU kernels): one
+    list in each place, compared here, so that a notebook run outside make sweeps with the same bytes."""
+    exported = dict(re.findall(r"^export (\w+) := (.*)$", (paths.ROOT / "Makefile").read_text(), re.M))
+    assert {k: exported.get(k) for k in sweep.PINNED_ENV} == sweep.PINNED_ENV
+    assert {k for k in exported if k != "PYTHONHASHSEED"} == set(sweep.PINNED_ENV)

@@ -39,8 +39,12 @@ from .config import ExperimentConfig, run_config
 
 #: Environment variable naming an existing Dask scheduler (Dask's own convention).
 SCHEDULER_ENV = "DASK_SCHEDULER_ADDRESS"
-#: Threads of the numeric libraries in a worker: one, like ``make``'s single-threaded BLAS.
-PINNED_THREADS = {"OMP_NUM_THREADS": "1", "OPENBLAS_NUM_THREADS": "1", "MKL_NUM_THREADS": "1"}
+#: The environment of a worker, as ``make`` exports it (a test compares both): one thread per numeric library
+#: (sums in one order) and AVX2 kernels in numpy, OpenBLAS and torch (AVX-512 ones round differently in the
+#: last bit; the README's reproducibility note), so a run gives the same bytes on every worker machine.
+PINNED_ENV = {"OMP_NUM_THREADS": "1", "OPENBLAS_NUM_THREADS": "1", "MKL_NUM_THREADS": "1",
+              "OPENBLAS_CORETYPE": "Haswell", "NPY_DISABLE_CPU_FEATURES": "X86_V4 AVX512_ICL AVX512_SPR",
+              "ATEN_CPU_CAPABILITY": "avx2", "MKL_ENABLE_INSTRUCTIONS": "AVX2"}
 _PACKAGE = Path(__file__).resolve().parents[1]
 #: The columns of a run's row in the sweep table, after the configuration's (the cache's JSON sorts them).
 ROW_COLUMNS = ("tracking", "energy", "total", "fallbacks", "budget_overruns", "programming_errors", "relaxed",
@@ -81,7 +85,7 @@ def connect(scheduler: str | None = None, n_workers: int | None = None) -> Itera
         return
     if n_workers is not None and not (isinstance(n_workers, int) and n_workers >= 1):
         raise ValueError(f"connect: n_workers must be an int >= 1, got {n_workers!r}")
-    os.environ.update(PINNED_THREADS)  # inherited by the worker processes the nannies spawn
+    os.environ.update(PINNED_ENV)  # inherited by the worker processes the nannies spawn
     cluster = LocalCluster(n_workers=n_workers or workers_for_machine(), threads_per_worker=1, processes=True,
                            dashboard_address=":0", silence_logs=logging.ERROR)
     with cluster, Client(cluster) as client:
