@@ -6,6 +6,7 @@ its module imports without it (``import_do_mpc`` returns None).
 """
 
 import importlib.util
+import sys
 
 import pytest
 
@@ -32,7 +33,7 @@ def test_peer_module_imports_without_do_mpc(monkeypatch):
     import dompc_peer
 
     monkeypatch.setattr(dompc_peer, "BENCH_SITE", paths.ROOT / "build" / "no-such-site")
-    monkeypatch.setitem(__import__("sys").modules, "do_mpc", None)  # as if not installed
+    monkeypatch.setitem(sys.modules, "do_mpc", None)  # as if not installed
     assert dompc_peer.import_do_mpc() is None
     from tcu_lib.models.nnarx import NNARX
 
