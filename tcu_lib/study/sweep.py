@@ -208,7 +208,11 @@ def execute(client, jobs: Sequence[tuple[str, Callable, tuple]], store: Callable
     def once(arg):
         if isinstance(arg, str) and len(arg) > 1000:
             if arg not in shared:
-                shared[arg] = client.scatter(arg, broadcast=False)
+                # hash=False: a key of its own. With the default content hash, a model scattered again by a
+                # later sweep on the same client gets the earlier sweep's key, and the release of the earlier
+                # future (garbage collected after its sweep) can delete the data under the new runs, which
+                # Dask then reports as cancelled (seen once in make test: 4 NN-MPC runs of notebook 07)
+                shared[arg] = client.scatter(arg, broadcast=False, hash=False)
             return shared[arg]
         return arg
 
