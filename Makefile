@@ -25,12 +25,16 @@ export OPENBLAS_CORETYPE := Haswell
 export NPY_DISABLE_CPU_FEATURES := X86_V4 AVX512_ICL AVX512_SPR
 export ATEN_CPU_CAPABILITY := avx2
 export MKL_ENABLE_INSTRUCTIONS := AVX2
+# Dask workers without the statistical profiler and with the blocked-loop check every second instead of every
+# 20 ms: both are dashboard diagnostics that slowed a closed loop in a worker by 20-50 % (tcu_lib.study.sweep).
+export DASK_DISTRIBUTED__WORKER__PROFILE__ENABLED := False
+export DASK_DISTRIBUTED__ADMIN__TICK__INTERVAL := 1s
 
-.PHONY: help env lock paper sweep test typecheck mutation refs bench lab strip hooks clean
+.PHONY: help env lock paper sweep scheduler worker test typecheck mutation refs bench lab strip hooks clean
 
 help: ## List the targets
 	@echo "TCU study: learning-based MPC of a temperature control unit"
-	@grep -E '^[a-z]+:.*## ' $(MAKEFILE_LIST) | awk 'BEGIN {FS = ":.*## "}; {printf "  make %-7s %s\n", $$1, $$2}'
+	@grep -E '^[a-z]+:.*## ' $(MAKEFILE_LIST) | awk 'BEGIN {FS = ":.*## "}; {printf "  make %-9s %s\n", $$1, $$2}'
 
 env: $(STAMP) ## Build .venv from environment.lock (only from it, hashes checked)
 
@@ -62,6 +66,15 @@ sweep: env ## Notebook 07's sensitivity study on a larger grid, into build/sweep
 	$(BIN)/python -m tcu_lib.pipeline notebooks/07_sensitivity.ipynb --root build/sweep \
 	  -p data_dir $(CURDIR)/data -p models_dir $(CURDIR)/models -p map_seeds 20 -p front_seeds 5 \
 	  $(if $(SCHEDULER),-p scheduler $(SCHEDULER))
+
+# A cluster of your own for `make sweep SCHEDULER=...`: `make scheduler` on one machine, `make worker
+# SCHEDULER=tcp://HOST:8786` on each (one single-threaded worker per core, with the exports above).
+scheduler: env ## Start a Dask scheduler for make sweep (prints its address tcp://HOST:8786)
+	$(BIN)/dask scheduler
+
+worker: env ## Start Dask workers on this machine for the scheduler SCHEDULER=tcp://HOST:8786
+	@test -n "$(SCHEDULER)" || { echo "make worker: give the scheduler's address, SCHEDULER=tcp://HOST:8786"; exit 2; }
+	$(BIN)/dask worker $(SCHEDULER) --nworkers $$(nproc) --nthreads 1
 
 test: env typecheck ## Type-check tcu_lib, then run the tests, the doctests and every notebook in quick mode
 	$(BIN)/python -m pytest -n 2 --dist loadfile

@@ -180,3 +180,31 @@ def test_the_workers_environment_is_makes():
     exported = dict(re.findall(r"^export (\w+) := (.*)$", (paths.ROOT / "Makefile").read_text(), re.M))
     assert {k: exported.get(k) for k in sweep.PINNED_ENV} == sweep.PINNED_ENV
     assert {k for k in exported if k != "PYTHONHASHSEED"} == set(sweep.PINNED_ENV)
+
+
+def _worker_settings() -> tuple[dict[str, str | None], dict[str, object]]:
+    import dask
+
+    return ({k: os.environ.get(k) for k in sweep.PINNED_ENV},
+            {k: dask.config.get(k) for k in sweep.WORKER_DASK_CONFIG})
+
+
+def test_the_workers_dask_settings_are_the_exported_ones():
+    """WORKER_DASK_CONFIG is what Dask reads from the DASK_* variables of PINNED_ENV (so a worker started by
+    `make worker` gets the same), and a LocalCluster worker runs with both the variables and the settings."""
+    import dask
+
+    dask_env = {k: v for k, v in sweep.PINNED_ENV.items() if k.startswith("DASK_")}
+    assert len(dask_env) == len(sweep.WORKER_DASK_CONFIG)
+    read = dask.config.collect(paths=[], env=dask_env)
+    for key, value in sweep.WORKER_DASK_CONFIG.items():
+        node = read
+        for part in key.split("."):
+            node = node[part]
+        assert node == value, key
+    # in a process with Dask's defaults (make exports the variables, so this process may already have them)
+    defaults = {"distributed.worker.profile.enabled": True, "distributed.admin.tick.interval": "20ms"}
+    with dask.config.set(defaults):
+        with sweep.connect(n_workers=1) as client:
+            (env, config), = client.run(_worker_settings).values()
+    assert env == sweep.PINNED_ENV and config == sweep.WORKER_DASK_CONFIG

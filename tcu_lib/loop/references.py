@@ -11,6 +11,7 @@ spread the data over the temperature range where the cooling gain changes.
 
 from __future__ import annotations
 
+import bisect
 from dataclasses import dataclass
 
 import numpy as np
@@ -55,7 +56,7 @@ class Steps:
 
     def __call__(self, t: float) -> float:
         """Reference at time ``t`` [s] (the level of the last step at or before ``t``)."""
-        i = int(np.searchsorted(self.times, t, side="right")) - 1
+        i = bisect.bisect_right(self.times, t) - 1  # np.searchsorted(side="right") without an array per call
         return self.levels[max(i, 0)]
 
     def sample(self, period_s: float = 1.0) -> np.ndarray:

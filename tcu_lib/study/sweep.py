@@ -41,10 +41,19 @@ from .config import ExperimentConfig, run_config
 SCHEDULER_ENV = "DASK_SCHEDULER_ADDRESS"
 #: The environment of a worker, as ``make`` exports it (a test compares both): one thread per numeric library
 #: (sums in one order) and AVX2 kernels in numpy, OpenBLAS and torch (AVX-512 ones round differently in the
-#: last bit; the README's reproducibility note), so a run gives the same bytes on every worker machine.
+#: last bit; the README's reproducibility note), so a run gives the same bytes on every worker machine; and
+#: the Dask settings below.
 PINNED_ENV = {"OMP_NUM_THREADS": "1", "OPENBLAS_NUM_THREADS": "1", "MKL_NUM_THREADS": "1",
               "OPENBLAS_CORETYPE": "Haswell", "NPY_DISABLE_CPU_FEATURES": "X86_V4 AVX512_ICL AVX512_SPR",
-              "ATEN_CPU_CAPABILITY": "avx2", "MKL_ENABLE_INSTRUCTIONS": "AVX2"}
+              "ATEN_CPU_CAPABILITY": "avx2", "MKL_ENABLE_INSTRUCTIONS": "AVX2",
+              "DASK_DISTRIBUTED__WORKER__PROFILE__ENABLED": "False",
+              "DASK_DISTRIBUTED__ADMIN__TICK__INTERVAL": "1s"}
+#: Dask settings of a worker (the ``DASK_*`` variables above, as Dask reads them): without its statistical
+#: profiler (a thread sampling every thread's stack each 10 ms) and with the event loop's blocked-loop check
+#: every second instead of every 20 ms. Both only feed the dashboard's diagnostics, and both took the GIL from
+#: the run often enough to slow a closed loop by 20-50 % in a worker against the same loop in-process
+#: (measured for the sensitivity issue: numpy calls of a few microseconds took 1.5-1.9x as long).
+WORKER_DASK_CONFIG = {"distributed.worker.profile.enabled": False, "distributed.admin.tick.interval": "1s"}
 _PACKAGE = Path(__file__).resolve().parents[1]
 #: The columns of a run's row in the sweep table, after the configuration's (the cache's JSON sorts them).
 ROW_COLUMNS = ("tracking", "energy", "total", "fallbacks", "budget_overruns", "programming_errors", "relaxed",
@@ -85,9 +94,12 @@ def connect(scheduler: str | None = None, n_workers: int | None = None) -> Itera
         return
     if n_workers is not None and not (isinstance(n_workers, int) and n_workers >= 1):
         raise ValueError(f"connect: n_workers must be an int >= 1, got {n_workers!r}")
+    import dask
+
     os.environ.update(PINNED_ENV)  # inherited by the worker processes the nannies spawn
-    cluster = LocalCluster(n_workers=n_workers or workers_for_machine(), threads_per_worker=1, processes=True,
-                           dashboard_address=":0", silence_logs=logging.ERROR)
+    with dask.config.set(WORKER_DASK_CONFIG):  # a nanny hands its worker the configuration it was made with
+        cluster = LocalCluster(n_workers=n_workers or workers_for_machine(), threads_per_worker=1,
+                               processes=True, dashboard_address=":0", silence_logs=logging.ERROR)
     with cluster, Client(cluster) as client:
         yield client
 
