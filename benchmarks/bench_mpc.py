@@ -55,14 +55,13 @@ from dompc_peer import DoMPCController, import_do_mpc
 from tcu_lib.control import MPC, RHO, largest_feasible_step
 from tcu_lib.data import dataset, resample
 from tcu_lib.events import Fallback
-from tcu_lib.loop.references import Steps
+from tcu_lib.loop.references import BENCHMARK_STEPS
 from tcu_lib.loop.simulate import run_closed_loop
 from tcu_lib.models.linear import LinearModel
 from tcu_lib.models.nnarx import train
 from tcu_lib.plant import TCUPlant
 
-REFERENCE = Steps((0.0, 300.0, 660.0, 1020.0, 1440.0, 1860.0, 2160.0),
-                  (40.0, 52.0, 45.0, 60.0, 38.0, 50.0, 56.0), 2400.0)
+REFERENCE = BENCHMARK_STEPS
 LINEAR = LinearModel(a=0.4, b_h=0.7, b_c=-2.0, Q=np.diag([1e-3, 1e-3]), R=0.01)
 CONFIGS = {  # row label -> MPC keyword arguments
     "lifted (chosen)": {},

@@ -14,7 +14,7 @@ import pytest
 
 from tcu_lib.control import MPC, STATUS_CODES
 from tcu_lib.control.qp import QP_SOLVERS, qp_solver, qp_status
-from tcu_lib.loop.references import Steps
+from tcu_lib.loop.references import BENCHMARK_STEPS
 from tcu_lib.loop.simulate import run_closed_loop
 from tcu_lib.models.linear import LinearModel
 from tcu_lib.plant import TCUPlant
@@ -67,11 +67,11 @@ def test_closed_loop_costs_match_ipopt():
     The inputs are not identical: a difference of 1e-4 along a degenerate direction moves a modulator pulse by
     a second, and from there the loops differ by a quantization step; the costs they add up to differ by
     ~0.15 % over 15 minutes and less the longer the run."""
-    ref = Steps((0.0, 300.0, 660.0, 1020.0, 1440.0, 1860.0, 2160.0),
-                (40.0, 52.0, 45.0, 60.0, 38.0, 50.0, 56.0), 2400.0)
+    ref = BENCHMARK_STEPS
     costs = {}
     for solver in (None, *QP_SOLVERS):
-        log = run_closed_loop(TCUPlant(seed=1, T0=40.0), MPC(LIN, qp_solver=solver), ref, 2400, delay=1)
+        log = run_closed_loop(TCUPlant(seed=1, T0=40.0), MPC(LIN, qp_solver=solver), ref, int(ref.duration),
+                              delay=1)
         late = log[log.t >= 600.0]
         assert (log.success[log.t % 6 == 0] == 1.0).all()
         costs[solver] = (((late.T_feed - late.r) ** 2).mean(), (50.0 * (late.u_heat + late.u_cool)).mean())

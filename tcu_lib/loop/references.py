@@ -150,3 +150,9 @@ def random_step_sizes(rng: np.random.Generator, duration_s: float, step_min: flo
         levels.append(round(levels[-1] + sign * size, 1))
         t += quantum_s * np.ceil(rng.uniform(hold_min_s, hold_max_s) / quantum_s)
     return Steps(tuple(times), tuple(levels), float(duration_s))
+
+
+#: The closed loop of the solver benchmarks (``benchmarks/bench_mpc.py``) and of the tests that compare
+#: solvers on it: 40 minutes from 40 degC, six steps of 6-22 K up and down, each level held 4-7 minutes.
+BENCHMARK_STEPS = Steps((0.0, 300.0, 660.0, 1020.0, 1440.0, 1860.0, 2160.0),
+                        (40.0, 52.0, 45.0, 60.0, 38.0, 50.0, 56.0), 2400.0)
