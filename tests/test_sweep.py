@@ -208,3 +208,24 @@ def test_the_workers_dask_settings_are_the_exported_ones():
         with sweep.connect(n_workers=1) as client:
             (env, config), = client.run(_worker_settings).values()
     assert env == sweep.PINNED_ENV and config == sweep.WORKER_DASK_CONFIG
+
+
+def test_a_lazy_client_starts_dask_only_for_runs_to_compute(reference, tmp_path):
+    """All runs in the cache: no cluster, the same table. One run missing: the cluster starts, and it is
+    closed on exit."""
+    folder, one = reference
+    with sweep.LazyClient(n_workers=1) as lazy:
+        warm = sweep.run_sweep(CONFIGS, TEXTS, folder, lazy, progress=False)
+        assert lazy.client is None and warm.cached == len(CONFIGS)
+        pd.testing.assert_frame_equal(warm.table, one.table.iloc[:len(CONFIGS)])
+        assert lazy.describe() == "Dask: not started (every run and model was in the cache)"
+        cold = sweep.run_sweep(CONFIGS[:1], TEXTS, tmp_path, lazy, progress=False)
+        assert lazy.client is not None and cold.computed == 1
+        assert lazy.describe().startswith("Dask: 1 worker(s) at tcp://")
+        client = lazy.client
+    assert lazy.client is None and client.status == "closed"
+    with pytest.raises(ValueError, match=r"LazyClient: n_workers must be an int >= 1, got 0"):
+        sweep.LazyClient(n_workers=0)
+    with pytest.raises(ValueError, match=r"connect: n_workers must be an int >= 1, got 1.5"):
+        with sweep.connect(n_workers=1.5):  # type: ignore[arg-type]
+            pass

@@ -92,8 +92,7 @@ def connect(scheduler: str | None = None, n_workers: int | None = None) -> Itera
         with Client(address) as client:
             yield client
         return
-    if n_workers is not None and not (isinstance(n_workers, int) and n_workers >= 1):
-        raise ValueError(f"connect: n_workers must be an int >= 1, got {n_workers!r}")
+    _check_workers("connect", n_workers)
     import dask
 
     os.environ.update(PINNED_ENV)  # inherited by the worker processes the nannies spawn
@@ -102,6 +101,54 @@ def connect(scheduler: str | None = None, n_workers: int | None = None) -> Itera
                                processes=True, dashboard_address=":0", silence_logs=logging.ERROR)
     with cluster, Client(cluster) as client:
         yield client
+
+
+def _check_workers(caller: str, n_workers: int | None) -> None:
+    if n_workers is not None and not (isinstance(n_workers, int) and n_workers >= 1):
+        raise ValueError(f"{caller}: n_workers must be an int >= 1, got {n_workers!r}")
+
+
+class LazyClient:
+    """A Dask client that starts (:func:`connect`) when the first job is submitted, and closes on exit.
+
+    A sweep whose runs and models are all in the cache submits nothing, so with this client it starts no
+    cluster: a repeated notebook 07 takes seconds instead of the cluster's start-up. :func:`execute` needs
+    only :meth:`submit` and :meth:`scatter`; :attr:`client` is the started ``distributed.Client`` or None.
+    """
+
+    def __init__(self, scheduler: str | None = None, n_workers: int | None = None):
+        _check_workers("LazyClient", n_workers)
+        self._args = (scheduler, n_workers)
+        self._stack = contextlib.ExitStack()
+        self.client: Any = None
+
+    def _started(self) -> Any:
+        if self.client is None:
+            self.client = self._stack.enter_context(connect(*self._args))
+        return self.client
+
+    def submit(self, *args, **kwargs) -> Any:
+        return self._started().submit(*args, **kwargs)
+
+    def scatter(self, *args, **kwargs) -> Any:
+        return self._started().scatter(*args, **kwargs)
+
+    def describe(self) -> str:
+        """Where the jobs ran: the workers and the scheduler's address, or that Dask was not needed."""
+        if self.client is None:
+            return "Dask: not started (every run and model was in the cache)"
+        return (f"Dask: {len(self.client.scheduler_info()['workers'])} worker(s) at "
+                f"{self.client.scheduler.address}")
+
+    def close(self) -> None:
+        self._stack.close()
+        self.client = None
+
+    def __enter__(self) -> LazyClient:
+        return self
+
+    def __exit__(self, *exc) -> None:
+        self.close()
 
 
 @dataclass
