@@ -52,7 +52,11 @@ lock: ## Re-resolve requirements.in into environment.lock (with hashes)
 	@test -x build/lock-env/bin/uv || { $(PYTHON) -m venv build/lock-env && build/lock-env/bin/pip install --quiet uv 2>&1 | { $(QUIET); }; }
 	build/lock-env/bin/uv pip compile --quiet --python-version 3.11.7 --generate-hashes \
 	  $$(test -d /opt/wheels && echo --find-links /opt/wheels) requirements.in -o environment.lock
-	$(BIN)/python tests/lock_extras.py environment.lock  # pins for extras such as urllib3[socks]
+	@# pins for extras such as urllib3[socks], read from the metadata of the versions just locked: installed
+	@# without dependencies into a scratch venv (.venv still holds the old lock's versions)
+	rm -rf build/lock-check && $(PYTHON) -m venv build/lock-check
+	build/lock-check/bin/pip install --quiet --no-deps --require-hashes -r environment.lock 2>&1 | { $(QUIET); }
+	build/lock-check/bin/python tests/lock_extras.py environment.lock
 	@echo "==> environment.lock updated; run 'make env'"
 
 # `make paper VARIANT=oil ROOT=build/oil`: the study of another unit into its own folder (ROOT alone: the

@@ -4,9 +4,10 @@ pip in hash-checking mode treats a dependency's requirement with an extra (selen
 textual's ``markdown-it-py[linkify]``) as a requirement of its own, which must be pinned with ``==`` in the
 lock; uv's ``pip compile`` writes only the base package. Without the pinned line the install fails on a fresh
 machine as soon as the registry holds a newer release than the lock ("all requirements must have their
-versions pinned with =="). This module lists the missing lines from the installed environment; the test
-``tests/test_lock.py`` fails while one is missing and ``make lock`` appends them
-(``python tests/lock_extras.py environment.lock``).
+versions pinned with =="). This module lists the missing lines from the metadata of the environment it runs
+in; the test ``tests/test_lock.py`` fails while one is missing, and ``make lock`` appends them, run in a
+scratch venv that holds the versions just locked (installed without dependencies, which pip allows without
+the extra pins) rather than in ``.venv``, which still holds the old lock's.
 """
 
 from __future__ import annotations
