@@ -35,23 +35,29 @@ DT = 6.0
 
 
 def linear_closed_loop(model: LinearModel, n: int, rng: np.random.Generator, Kp: float = 0.3,
-                hold: int = 100) -> pd.DataFrame:
+                hold: int = 100, drift: float = 0.0) -> pd.DataFrame:
     """Eq. (4) with noise under a saturated proportional law on the noisy output (split range as eq. 3).
 
     The reference is piecewise constant, redrawn uniformly in [30, 70] degC every ``hold`` steps; the law
     u_pi = Kp (r - y) uses the MEASURED y, so inputs and noise are correlated as in real closed-loop data.
+    ``drift`` > 0 adds a constant term to x^1 in every step, redrawn uniformly in [-drift, drift] K per step
+    with each reference (an error of the model that is steady at one operating point, as the heat losses
+    that eq. 4 lacks; drawn after the reference, so drift = 0 leaves the other draws as they were).
     """
     L = np.linalg.cholesky(model.Q)
     x = np.array([40.0, 40.0])
     rows = []
+    d = 0.0
     for k in range(n):
         if k % hold == 0:
             r = rng.uniform(30.0, 70.0)
+            if drift > 0:
+                d = rng.uniform(-drift, drift)
         y = x[1] + np.sqrt(model.R) * rng.standard_normal()
         u_pi = np.clip(Kp * (r - y), -1.0, 1.0)
         u = np.array([max(u_pi, 0.0), max(-u_pi, 0.0)])
         rows.append((model.dt * k, y, u[0], u[1]))
-        x = model.step(x, u) + L @ rng.standard_normal(2)
+        x = model.step(x, u) + L @ rng.standard_normal(2) + np.array([d, 0.0])
     return pd.DataFrame(rows, columns=["t", "T_feed", "u_heat", "u_cool"])
 
 

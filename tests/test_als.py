@@ -12,7 +12,8 @@ import pytest
 import scipy.linalg
 from synthetic import linear_closed_loop
 
-from tcu_lib import paths
+from tcu_lib import byo, paths
+from tcu_lib.data import dataset, resample
 from tcu_lib.data.dataset import collect
 from tcu_lib.loop.references import Steps
 from tcu_lib.models.linear import LinearModel
@@ -21,6 +22,7 @@ from tcu_lib.models.linear.als import (
     als,
     als_fixed_point,
     autocovariance_map,
+    centred_map,
     deployed_noise_model,
     innovations,
     measurement_noise_floor,
@@ -78,6 +80,62 @@ def test_the_optimal_filter_has_white_innovations(simulated):
     assert np.all(np.abs(c[1:]) < 1e-12 * c[0])
     res = als(TRUE, simulated, L=L)
     assert np.all(np.abs(res.autocovariance[1:]) < 4 * res.autocovariance[0] / np.sqrt(N))
+
+
+def test_the_centred_map_equals_the_covariance_of_centred_segments():
+    """centred_map's closed form against the brute force: P Gamma P with the Toeplitz Gamma of the
+    autocovariances and P = I - 11'/n, lag-j sums pooled over two segments (round-off only)."""
+    L = steady_predictor_gain(TRUE, np.diag([1e-3, 1e-3]), 1e-1)
+    full = autocovariance_map(TRUE, L, 40)
+    num, den = np.zeros((6, 3)), np.zeros(6)
+    for n in (20, 35):
+        P = np.eye(n) - np.ones((n, n)) / n
+        idx = np.abs(np.subtract.outer(np.arange(n), np.arange(n)))
+        for c in range(3):
+            S = P @ full[idx, c] @ P
+            num[:, c] += [np.trace(S, offset=j) for j in range(6)]
+        den += n - np.arange(6)
+    np.testing.assert_allclose(centred_map(TRUE, L, 6, [20, 35]), num / den[:, None], rtol=0, atol=1e-13)
+
+
+def test_centring_removes_a_steady_model_error_per_hold():
+    """Eq. (4) with a constant term in x^1, redrawn per hold of 100 steps in +-0.05 K per step (a model error
+    steady at each operating point, as the missing heat losses): with the innovations centred per hold ALS
+    still recovers (q1, q2, R); uncentred it books the error as process noise. Monte Carlo of 6 seeds
+    (centred / uncentred, ratio to the truth): q1 0.98 (SD 0.04) / 1.71 (all 6 above 1.67), q2 1.04 (SD
+    0.15) / 0.14, R 0.98 (SD 0.03) / 1.17. The bounds are about 4 SD: 15 %, 60 %, 15 %, and 1.5x."""
+    df = linear_closed_loop(TRUE, N, np.random.default_rng(0), drift=0.05)
+    holds = [df.iloc[i:i + 100].reset_index(drop=True) for i in range(0, N, 100)]
+    res = als_fixed_point(TRUE, holds)
+    assert res.q1 == pytest.approx(1e-2, rel=0.15) and res.R == pytest.approx(1e-2, rel=0.15)
+    assert res.q2 == pytest.approx(4e-3, rel=0.6)
+    raw = als_fixed_point(TRUE, holds, center=False)
+    assert raw.q1 > 1.5e-2
+
+
+def test_damping_finds_the_fixed_point_that_the_plain_iteration_circles(tmp_path):
+    """The example heater-only logs of tcu_lib.byo, imported as its command does, with the loss model that
+    notebook 02's quick run fits to them (its parameters, rounded) and that run's settle_s of 120 s: the plain
+    iteration alternates between q1 = 0 and about 2e-4 and never settles; the damped one converges, to a
+    fixed point: ALS run with the filter of the result gives the result back (to 1e-5: the iteration stops
+    when a step changes the estimate by less than 1e-6, and the map's slope there is about -7)."""
+    files = byo.write_example(tmp_path / "logs")
+    byo.import_logs(files, tmp_path / "data", input_scale=100.0, absent=("u_cool",))
+    logs = list(dataset.load_dataset(tmp_path / "data").train.values())
+    model = LinearModel(a=0.9999939, b_h=0.6517, b_c=0.0, ell=0.00396, T_loss=31.55,
+                        Q=np.diag([3.6e-4, 3e-10]), R=1.6e-3)
+    holds = [h for log in logs for h in settled_holds(resample(log, period_s=6.0), 120.0)]
+    R = float(np.mean([measurement_noise_floor(log, 120.0) for log in logs
+                       if settled_holds(resample(log, period_s=6.0), 120.0)]))
+    with pytest.raises(ValueError, match=r"no fixed point within 200 iterations with dampings \(1.0,\)"):
+        als_fixed_point(model, holds, R=R, dampings=(1.0,))
+    res = als_fixed_point(model, holds, R=R)
+    L = steady_predictor_gain(model, np.diag([max(res.q1, VARIANCE_FLOOR), max(res.q2, VARIANCE_FLOOR)]), R)
+    again = als(model, holds, L=L, R=R)
+    np.testing.assert_allclose([again.q1, again.q2], [res.q1, res.q2], rtol=1e-5, atol=1e-12)
+    assert res.q1 > 0
+    with pytest.raises(ValueError, match=r"dampings must be factors in \(0, 1\], got \(1.0, 0.0\)"):
+        als_fixed_point(model, holds, R=R, dampings=(1.0, 0.0))
 
 
 def test_innovations_of_the_predictor_by_hand():

@@ -20,6 +20,20 @@ which are *linear* in :math:`(q_1, q_2, R)`. The sample autocovariances :math:`\
 \hat{\mathcal C}_{n-1}` then give :math:`(q_1, q_2, R)` by non-negative least squares (:func:`als`). The
 estimate is consistent for any stabilising :math:`L` when the model is right.
 
+Centring: the sample autocovariances are taken about each segment's own mean innovation (``center=True``, the
+default), as the definition of an autocovariance has it, and the least-squares map is then the one of the
+expected centred autocovariances (:func:`centred_map`): it accounts for the centring exactly (without it,
+centring 90-sample segments moved q1 by -15 % and q2 by +25 % on data simulated from eq. 4). A model that is
+right has zero-mean innovations and loses nothing by the centring but one number per segment. Eq. (4) on this
+plant is wrong in one known way: it has no heat losses, so in a hold where the heater works against them the
+model predicts a rise of about :math:`b_h u^{heat}` per step that never comes, and the filter answers with
+innovations of a steady mean :math:`\approx -b_h u^{heat} / L_1`. Measured on the study's 12 holds with the
+deployed filter: means of -0.04 to -0.11 K in 9 holds, +0.10 and +0.13 K in two, 3 to 16 standard errors of
+the mean of white innovations away from zero in 10 of them. Such a mean is a deterministic error of the model,
+not noise: uncentred, its square appears as a positive autocovariance at every lag, which eq. (4)'s white
+noises cannot represent, and the least-squares fit books it as extra :math:`q_1` (the study's holds: q1/R =
+2.4 uncentred, 0.54 centred). ``center=False`` keeps the uncentred products.
+
 Which data: ALS assumes the linear model holds, which for this nonlinear unit is true near an operating
 point, not across a ramp. :func:`settled_holds` cuts the identification experiments to their settled holds
 (the reference constant, the first minutes after each step dropped): the routine steady operation ALS was
@@ -130,8 +144,45 @@ def autocovariance_map(model: LinearModel, L: np.ndarray, n_lags: int) -> np.nda
     return np.array(cols).T
 
 
+def centred_map(model: LinearModel, L: np.ndarray, n_lags: int, lengths: Sequence[int]) -> np.ndarray:
+    r"""The expected *centred* sample autocovariances, pooled over segments of the given lengths, as a linear
+    map of :math:`(q_1, q_2, R)`: shape (n_lags, 3), the counterpart of :func:`autocovariance_map` for
+    innovations centred by each segment's mean.
+
+    For one segment of n innovations with autocovariances :math:`\mathcal C_l` (Toeplitz covariance
+    :math:`\Gamma`) and :math:`P = I - \mathbf 1 \mathbf 1' / n`, the centred vector has covariance
+    :math:`P \Gamma P`, and the sum of its lag-j products has the expectation
+
+    .. math::  S_j = (n - j)\,\mathcal C_j - \frac 1n \Big(\sum_{k=0}^{n-j-1} \rho_k
+               + \sum_{k=j}^{n-1} \rho_k\Big) + \frac{(n - j)\, s}{n^2}, \qquad
+               \rho_k = \sum_{m=0}^{n-1} \mathcal C_{|k-m|}, \quad s = \sum_k \rho_k;
+
+    pooled: :math:`\sum_{seg} S_j / \sum_{seg} (n - j)`. Autocovariances beyond the lag where
+    :math:`\rho(A - LC)^l` falls below 1e-12 are taken as 0.
+    """
+    n_max = max(lengths)
+    radius = float(np.max(np.abs(np.linalg.eigvals(model.A - L @ model.C))))
+    decay = int(np.ceil(np.log(1e-12) / np.log(radius))) if radius > 0 else 1
+    Cfull = autocovariance_map(model, L, max(min(n_max, decay + 1), n_lags))  # (lags, 3)
+    num, den = np.zeros((n_lags, 3)), np.zeros(n_lags)
+    j = np.arange(n_lags)
+    for n in lengths:
+        C = np.zeros((n, 3))
+        C[:min(n, len(Cfull))] = Cfull[:n]
+        cs = np.cumsum(C, axis=0)
+        k = np.arange(n)
+        rho = cs[k] + cs[n - 1 - k] - C[0]  # row sums of Gamma
+        cr = np.vstack([np.zeros((1, 3)), np.cumsum(rho, axis=0)])  # cr[i] = sum_{k<i} rho_k
+        s_tot = cr[n]
+        head = cr[n - j]  # sum_{k=0}^{n-j-1} rho_k
+        tail = s_tot - cr[j]  # sum_{k=j}^{n-1} rho_k
+        num += (n - j)[:, None] * C[j] - (head + tail) / n + np.outer(n - j, s_tot) / n**2
+        den += n - j
+    return num / den[:, None]
+
+
 def als(model: LinearModel, segments: Sequence, *, L: np.ndarray | None = None, n_lags: int = N_LAGS,
-        R: float | None = None, burn_in: int = BURN_IN) -> ALSResult:
+        R: float | None = None, burn_in: int = BURN_IN, center: bool = True) -> ALSResult:
     r"""Estimate :math:`(q_1, q_2, R)` of eq. (4) by autocovariance least squares.
 
     Parameters
@@ -149,6 +200,9 @@ def als(model: LinearModel, segments: Sequence, *, L: np.ndarray | None = None, 
         :math:`q_1, q_2`.
     burn_in : int
         Innovations dropped at the start of each segment.
+    center : bool
+        Autocovariances about each segment's mean innovation (default; see the module notes), or of the raw
+        innovations.
 
     Returns
     -------
@@ -170,11 +224,13 @@ def als(model: LinearModel, segments: Sequence, *, L: np.ndarray | None = None, 
     E = []
     for i, seg in enumerate(as_experiment_list(segments, "als: segments")):
         y, u = experiment_arrays(seg, f"als: segment {i}", period_s=model.dt, min_rows=burn_in + n_lags)
-        E.append(innovations(model, L, y[:, 0], u)[burn_in:])
+        e = innovations(model, L, y[:, 0], u)[burn_in:]
+        # centred: about the segment's mean innovation, a steady model error there (module notes)
+        E.append(e - e.mean() if center else e)
     # sample autocovariances, pooled over the segments (each pair within one segment)
     C_hat = np.array([sum(float(e[j:] @ e[:len(e) - j]) for e in E) / sum(len(e) - j for e in E)
                       for j in range(n_lags)])
-    M = autocovariance_map(model, L, n_lags)
+    M = centred_map(model, L, n_lags, [len(e) for e in E]) if center else autocovariance_map(model, L, n_lags)
     if R is None:
         theta, _ = scipy.optimize.nnls(M, C_hat)
     else:
@@ -215,33 +271,52 @@ def measurement_noise_floor(log: pd.DataFrame, settle_s: float = 180.0) -> float
 
 
 def als_fixed_point(model: LinearModel, segments: Sequence, *, R: float | None = None, n_lags: int = N_LAGS,
-                    max_iter: int = 200, rtol: float = 1e-6) -> ALSResult:
+                    max_iter: int = 200, rtol: float = 1e-6, center: bool = True,
+                    dampings: Sequence[float] = (1.0, 0.5, 0.1)) -> ALSResult:
     """:func:`als` iterated on its own filter: the innovations of step i come from the steady Kalman gain of
     estimate i-1 (the first from the model's own noise model), until the estimate changes by less than
     ``rtol``. At the fixed point the covariances describe the innovations of the filter that uses them.
+
     The iteration may approach it oscillating (measured on short heater-only records: a factor of -0.7 per
-    step, so about 40 steps to 1e-6); ``max_iter`` leaves room for a factor of -0.93."""
-    L = None
-    res = als(model, segments, L=L, n_lags=n_lags, R=R)
-    for _ in range(max_iter):
-        L = steady_predictor_gain(model, np.diag([max(res.q1, VARIANCE_FLOOR), max(res.q2, VARIANCE_FLOOR)]),
-                                  max(res.R, VARIANCE_FLOOR))
-        new = als(model, segments, L=L, n_lags=n_lags, R=R)
-        done = np.allclose([new.q1, new.q2, new.R], [res.q1, res.q2, res.R], rtol=rtol, atol=1e-12)
-        res = new
-        if done:
-            return res
-    raise ValueError(f"als_fixed_point: no fixed point within {max_iter} iterations (last q1 = {res.q1:.3g}, "
-                     f"q2 = {res.q2:.3g}, R = {res.R:.3g})")
+    step, so about 40 steps to 1e-6); ``max_iter`` leaves room for a factor of -0.93. Where it does not
+    converge within ``max_iter``, it is repeated with damping 0.5, then 0.1 (``dampings``, tried in order; 1
+    is the plain iteration): the next filter moves that fraction of the way from the last one to the new
+    estimate. An undamped iteration with slope s near the fixed point converges only for s > -1, one damped by
+    d for s > 1 - 2/d. Measured on the example heater-only logs of :mod:`tcu_lib.byo` in quick mode: the
+    estimate falls from 1.9e-4 to 0 as the filter's q1 goes from 1e-5 to 5e-5 K^2 (s about -7), so the
+    undamped iteration alternates between q1 = 0 and 2.2e-4 and only damping 0.1 converges. Damping changes
+    the path, not the point: a fixed point of one iteration is one of the others.
+    """
+    max_iter = integer(max_iter, "als_fixed_point: max_iter", minimum=1)
+    if not dampings or not all(0.0 < d <= 1.0 for d in dampings):
+        raise ValueError(f"als_fixed_point: dampings must be factors in (0, 1], got {dampings!r}")
+    last = None
+    for damping in dampings:
+        res = als(model, segments, L=None, n_lags=n_lags, R=R, center=center)
+        theta = np.array([res.q1, res.q2, res.R])
+        for _ in range(max_iter):
+            L = steady_predictor_gain(model, np.diag(np.maximum(theta[:2], VARIANCE_FLOOR)),
+                                      max(theta[2], VARIANCE_FLOOR))
+            new = als(model, segments, L=L, n_lags=n_lags, R=R, center=center)
+            step = np.array([new.q1, new.q2, new.R])
+            if np.allclose(step, theta, rtol=rtol, atol=1e-12):
+                return new
+            # undamped: the next filter is the new estimate's (exactly); damped: part of the way to it
+            theta = step if damping == 1.0 else theta + damping * (step - theta)
+            last = new
+    assert last is not None  # max_iter >= 1
+    raise ValueError(f"als_fixed_point: no fixed point within {max_iter} iterations with dampings "
+                     f"{tuple(dampings)} (last q1 = {last.q1:.3g}, q2 = {last.q2:.3g}, R = {last.R:.3g})")
 
 
 def deployed_noise_model(model: LinearModel, logs: Sequence[pd.DataFrame], *, settle_s: float = 180.0,
-                         n_lags: int = N_LAGS) -> tuple[LinearModel, ALSResult]:
+                         n_lags: int = N_LAGS, center: bool = True) -> tuple[LinearModel, ALSResult]:
     r"""The noise model of the deployed linear MPC, from the identification logs alone.
 
     :math:`R` is the measurement noise floor of the 1 s logs (:func:`measurement_noise_floor`, averaged over
     the logs that have a settled hold), :math:`q_1, q_2` the fixed point of ALS (:func:`als_fixed_point`) with
-    that :math:`R` on the settled holds of the resampled logs. Nothing here looks at a closed-loop cost.
+    that :math:`R` on the settled holds of the resampled logs, the innovations centred per hold (``center``,
+    see the module notes). Nothing here looks at a closed-loop cost.
 
     Returns
     -------
@@ -262,9 +337,11 @@ def deployed_noise_model(model: LinearModel, logs: Sequence[pd.DataFrame], *, se
                          f"settle_s = {settle_s:g} s in any of the {len(logs)} logs; use a smaller settle_s")
     R = float(np.mean([measurement_noise_floor(log, settle_s) for log, _ in usable]))
     segments = [seg for _, segs in usable for seg in segs]
-    res = als_fixed_point(model, segments, R=R, n_lags=n_lags)
+    res = als_fixed_point(model, segments, R=R, n_lags=n_lags, center=center)
     info = dict(model.fit_info or {})
-    info["noise_model"] = {"method": "ALS fixed point on the settled holds, R from 1 s differences",
+    centring = "innovations centred per hold" if center else "uncentred innovations"
+    info["noise_model"] = {"method": f"ALS fixed point on the settled holds ({centring}), R from 1 s "
+                                     "differences",
                            "settle_s": settle_s, "n_lags": n_lags, "n_samples": res.n_samples,
                            "n_segments": len(segments), "q1": res.q1, "q2": res.q2, "R": res.R}
     Q = np.diag([max(res.q1, VARIANCE_FLOOR), max(res.q2, VARIANCE_FLOOR)])
