@@ -138,6 +138,22 @@ def test_model_check_alarms_on_a_reading_that_ignores_the_heater():
     assert not out[ticks[0]].safe and out[ticks[0]].y == pytest.approx(40.0 + 0.0001 * ticks[0])
 
 
+def test_peak_cusum_is_the_largest_cusum_since_the_reset():
+    """The reading of the test above with a limit it never reaches: peak_cusum is the maximum of the CUSUM
+    read after every step, the CUSUM grows (the model climbs 0.7 K per period at full heat), and a reset
+    clears it."""
+    m = _model()
+    p = LinearPredictor(m.A, m.B, m.C, np.zeros((2, 1)), period_s=6)
+    mon = PlausibilityMonitor(limits=MonitorLimits(stuck_window_s=10_000, cusum_limit_K=1e9), predictor=p)
+    seen = []
+    for k in range(120):
+        mon.step(k, 40.0, 38.0, (1.0, 0.0))
+        seen.append(mon.cusum)
+    assert mon.peak_cusum == max(seen) > 10.0 and not mon.alarms
+    mon.reset()
+    assert mon.peak_cusum == 0.0 and mon.cusum == 0.0
+
+
 def test_bad_limits():
     with pytest.raises(ValueError, match="MonitorLimits: max_rate_K_s"):
         MonitorLimits(max_rate_K_s=0.0)
@@ -164,6 +180,8 @@ def test_no_false_alarm_on_the_study_profile(models, monitor, name):
     profile = experiments.experiment_profile()
     log = experiments.run(make(), profile, 7, monitor=monitor)
     assert (log.alarm == "").all(), log.loc[log.alarm != "", ["t", "alarm", "event"]].head()
+    # the model check's margin: the limit is set at twice the largest CUSUM of the study's runs
+    assert 0.0 < log.attrs["peak_cusum"] < LIM.cusum_limit_K / 1.5, log.attrs
     bare = experiments.run(make(), profile, 7)
     wall = [c for c in ("solve_time", "ipopt_time") if c in log]
     pd.testing.assert_frame_equal(log.drop(columns=["alarm", *wall]), bare.drop(columns=wall),

@@ -83,8 +83,11 @@ class MonitorLimits:
     cusum_drift_K, cusum_limit_K : float
         Allowance and limit of the model check's CUSUM [K per model step, K]. The innovations of eq. (4)
         reach 2 K on ramps (the cooling gain depends on the temperature); the allowance of 0.5 K lets the
-        CUSUM forget such errors, and the largest CUSUM over the fault-free runs was 2.9 K (with the
-        deployed filter's gain): the limit is twice that.
+        CUSUM forget such errors. The limit is twice the largest CUSUM over the fault-free runs of notebook
+        05's seed study (5 seeds, 4 controllers) with the deployed filter's gain: 5.99 K, so 12 K. (With the
+        uncentred ALS filter of earlier versions, whose higher gain follows the ramps more closely, it was
+        2.9 K and the limit 6 K.) Notebook 05 prints the largest :attr:`PlausibilityMonitor.peak_cusum` of its
+        runs and fails when the limit is less than 1.5 times it.
     """
 
     quant_K: float = 0.1
@@ -95,7 +98,7 @@ class MonitorLimits:
     offset_tau_s: float = 300.0
     clear_s: int = 30
     cusum_drift_K: float = 0.5
-    cusum_limit_K: float = 6.0
+    cusum_limit_K: float = 12.0
 
     def __post_init__(self):
         for name in ("quant_K", "stuck_duty", "max_rate_K_s", "max_gap_K", "offset_tau_s", "cusum_drift_K",
@@ -198,6 +201,7 @@ class PlausibilityMonitor:
         self._offsets: deque[float] = deque(maxlen=lim.stuck_window_s + 1)
         self._sub_offset = math.nan
         self._cusum = [0.0, 0.0]
+        self._peak = 0.0  # the largest CUSUM since the reset
         self._u_window: list[np.ndarray] = []
         self._substitute = False
         self._safe = False
@@ -304,6 +308,7 @@ class PlausibilityMonitor:
             self._cusum = [max(0.0, self._cusum[0] + e - lim.cusum_drift_K),
                            max(0.0, self._cusum[1] - e - lim.cusum_drift_K)]
         high = max(self._cusum)
+        self._peak = max(self._peak, high)
         if high > lim.cusum_limit_K:
             side = "above" if self._cusum[0] >= self._cusum[1] else "below"
             self._raise("model", f"CUSUM of the innovations {high:.1f} K > {lim.cusum_limit_K:g} K (readings "
@@ -315,3 +320,9 @@ class PlausibilityMonitor:
     def cusum(self) -> float:
         """The model check's current CUSUM [K] (0 without a predictor)."""
         return max(self._cusum)
+
+    @property
+    def peak_cusum(self) -> float:
+        """The largest CUSUM of the model check since the last :meth:`reset` [K]: on a fault-free run, how
+        close the run came to a false alarm (``cusum_limit_K``)."""
+        return self._peak

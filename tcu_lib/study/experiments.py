@@ -111,8 +111,11 @@ def run(controller: Controller, profile: Steps, seed: int, variant: str | TCUPar
     if delay is None:
         delay = 0 if controller.period_s == 1 else MPC_DELAY_S
     plant = TCUPlant(params, seed=seed, T0=profile.levels[0])
-    return run_closed_loop(plant, controller, profile, int(profile.duration), delay=delay, budget_s=budget_s,
-                           faults=faults, progress=progress, estimator=estimator, monitor=monitor)
+    log = run_closed_loop(plant, controller, profile, int(profile.duration), delay=delay, budget_s=budget_s,
+                          faults=faults, progress=progress, estimator=estimator, monitor=monitor)
+    if monitor is not None:
+        log.attrs["peak_cusum"] = monitor.peak_cusum  # how close the run came to a model alarm [K]
+    return log
 
 
 def run_all(controllers: dict, profile: Steps, seed: int, **kwargs) -> dict[str, pd.DataFrame]:
@@ -171,8 +174,9 @@ def seed_study(linear: LinearModel, nnarx: NNARX, Kp: float, Ki: float, profile:
                cooler: bool = True, **kwargs) -> pd.DataFrame:
     """Costs of every controller on plants with several seeds (noise, drift, calibration bias).
 
-    Returns one row per (seed, controller) with the costs and ``alarms`` (:func:`alarm_rows`; pass
-    ``monitor=`` to check the readings); :func:`paired_summary` turns it into means and paired differences.
+    Returns one row per (seed, controller) with the costs, ``alarms`` (:func:`alarm_rows`; pass ``monitor=``
+    to check the readings) and ``peak_cusum`` (the largest CUSUM of the monitor's model check [K], NaN without
+    a monitor); :func:`paired_summary` turns it into means and paired differences.
     """
     rows = []
     for s in seeds:
@@ -181,7 +185,7 @@ def seed_study(linear: LinearModel, nnarx: NNARX, Kp: float, Ki: float, profile:
         for name, log in run_all(controllers, profile, int(s), **kwargs).items():
             rows.append({"seed": int(s), "controller": name,
                          **metrics.costs(log, lam=lam, t0_min=t0_min, t_end_min=t_end_min),
-                         "alarms": alarm_rows(log)})
+                         "alarms": alarm_rows(log), "peak_cusum": log.attrs.get("peak_cusum", np.nan)})
     return pd.DataFrame(rows)
 
 
