@@ -2,8 +2,8 @@
 
 On the small models of tests/reference (made by its script), seed 7. Measured when this test was written
 (energy / the plant's steady need of 1.045 at lambda = 50): PI 1.60, linear MPC with the MLE noise model 3.86,
-with the ALS noise model 2.79, NN-MPC 1.03. On the study's own models (notebook 05) the two linear MPCs are
-further apart (about 9x and 4x).
+with the ALS noise model 1.75 (2.79 before the ALS autocovariances were centred per hold), NN-MPC 1.03. On the
+study's own models (notebook 05) the two linear MPCs are further apart (see the README's hold table).
 """
 
 from __future__ import annotations
@@ -44,8 +44,8 @@ def test_hold_energy_against_the_plants_need(holds):
     print({name: round(h["ratio"], 2) for name, h in holds.items()})  # reported beside each other
 
 
-@pytest.mark.xfail(strict=True, reason="issue 11's target, not met: the ALS filter's q1/R (1.7 here, 2.4 on "
-                   "the study's data) is far above the 0.3 at which a hold costs 1.3x; see README 'Results'")
+@pytest.mark.xfail(strict=True, reason="issue 11's target, not met: the ALS filter's q1/R (0.64 here, 0.54 "
+                   "on the study's data) is above the 0.3 at which a hold costs 1.3x; see README 'Results'")
 def test_deployed_linear_mpc_holds_within_1_5x_of_the_need(holds):
     assert holds[experiments.LINEAR_ALS]["ratio"] < 1.5
 
