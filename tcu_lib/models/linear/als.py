@@ -28,11 +28,12 @@ right has zero-mean innovations and loses nothing by the centring but one number
 plant is wrong in one known way: it has no heat losses, so in a hold where the heater works against them the
 model predicts a rise of about :math:`b_h u^{heat}` per step that never comes, and the filter answers with
 innovations of a steady mean :math:`\approx -b_h u^{heat} / L_1`. Measured on the study's 12 holds with the
-deployed filter: means of -0.04 to -0.11 K in 9 holds, +0.10 and +0.13 K in two, 3 to 16 standard errors of
-the mean of white innovations away from zero in 10 of them. Such a mean is a deterministic error of the model,
-not noise: uncentred, its square appears as a positive autocovariance at every lag, which eq. (4)'s white
-noises cannot represent, and the least-squares fit books it as extra :math:`q_1` (the study's holds: q1/R =
-2.4 uncentred, 0.54 centred). ``center=False`` keeps the uncentred products.
+deployed filter (:func:`innovations` with its steady gain, burn-in dropped): means of -0.04 to -0.10 K in 9
+holds, +0.10 and +0.12 K in two, 3 to 15 standard errors of the mean of white innovations away from zero in 11
+of them. Such a mean is a deterministic error of the model, not noise: uncentred, its square appears as a
+positive autocovariance at every lag, which eq. (4)'s white noises cannot represent, and the least-squares fit
+books it as extra :math:`q_1` (the study's holds: q1/R = 2.4 uncentred, 0.54 centred). ``center=False`` keeps
+the uncentred products.
 
 Which data: ALS assumes the linear model holds, which for this nonlinear unit is true near an operating
 point, not across a ramp. :func:`settled_holds` cuts the identification experiments to their settled holds
