@@ -19,11 +19,11 @@ from . import io
 #: Colours of the controllers (and the reference), used by every figure of the study.
 COLORS = {"PI": "#1b9e77", "Linear MPC": "#d95f02", "NN-MPC": "#7570b3", "reference": "#444444",
           # the two linear MPCs of Table 1: the paper's in its colour, the deployed one in a lighter orange
-          "Linear MPC, MLE noise model": "#d95f02", "Linear MPC, ALS noise model": "#e6ab02"}
+          "Linear MPC, MLE noise model": "#d95f02", "Linear MPC, deployed": "#e6ab02"}
 
 #: Line styles of the controllers, so that traces that overlap stay apart (also in print and for readers who
 #: do not tell the colours apart).
-LINESTYLES = {"PI": "-", "Linear MPC, MLE noise model": "--", "Linear MPC, ALS noise model": "-.",
+LINESTYLES = {"PI": "-", "Linear MPC, MLE noise model": "--", "Linear MPC, deployed": "-.",
               "NN-MPC": (0, (1, 1)), "Linear MPC": "--"}
 #: The paper's words for the code's names, for legends.
 TERMS = {"lifted": "lifted (this study)", "multiple_shooting": "multiple shooting (as in the paper)",

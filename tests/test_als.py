@@ -24,6 +24,7 @@ from tcu_lib.models.linear.als import (
     autocovariance_map,
     centred_map,
     deployed_noise_model,
+    hold_innovations,
     innovations,
     measurement_noise_floor,
     settled_holds,
@@ -196,6 +197,26 @@ def test_deployed_noise_model_on_plant_logs(plant_logs):
     info = dep.fit_info["noise_model"]
     assert info["n_segments"] == 3 and info["n_samples"] == res.n_samples and info["R"] == res.R
     assert np.linalg.eigvalsh(dep.Q).min() > 0
+
+
+def test_hold_innovations_by_hand(plant_logs):
+    """The table of each hold's mean innovation against the same numbers computed here from
+    :func:`innovations` with the model's own steady gain, and the pooled autocorrelation of the centred
+    innovations against numpy's products (lag 0 is 1)."""
+    model = LinearModel.load(REFERENCE / "linear_deployed.json")
+    table, rho = hold_innovations(model, plant_logs, n_lags=5)
+    L = steady_predictor_gain(model, model.Q, model.R)
+    segs = [s for log in plant_logs for s in settled_holds(resample(log), 180.0)]
+    E = [innovations(model, L, s["T_feed"].to_numpy(), s[["u_heat", "u_cool"]].to_numpy())[10:] for s in segs]
+    assert list(table["log"]) == [0, 0, 1] and list(table["samples"]) == [len(e) for e in E]
+    np.testing.assert_allclose(table["mean_K"], [e.mean() for e in E], rtol=1e-12)
+    np.testing.assert_allclose(table["z"], [e.mean() / (e.std() / np.sqrt(len(e))) for e in E], rtol=1e-12)
+    C = [e - e.mean() for e in E]
+    lag2 = sum(float(np.sum(c[2:] * c[:-2])) for c in C) / sum(len(c) - 2 for c in C)
+    lag0 = sum(float(np.sum(c * c)) for c in C) / sum(len(c) for c in C)
+    assert rho[0] == 1.0 and rho[2] == pytest.approx(lag2 / lag0, rel=1e-12) and len(rho) == 5
+    with pytest.raises(ValueError, match=r"hold_innovations: no settled hold after settle_s = 2000 s in"):
+        hold_innovations(model, plant_logs, settle_s=2000.0)
 
 
 def test_deployed_noise_model_needs_a_settled_hold(plant_logs):

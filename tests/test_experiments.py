@@ -146,7 +146,7 @@ def test_to_markdown_two_decimals(logs):
         "|---|---|---|---|---|---|---|\n"
         "| PI | 4.00 | 5.00 | 9.00 | 5.30 | 4.48 | 9.78 |\n"
         "| Linear MPC, MLE noise model | 1.00 | 3.00 | 4.00 | 5.66 | 3.93 | 9.59 |\n"
-        "| Linear MPC, ALS noise model | 9.00 | 0.00 | 9.00 | – | – | – |\n"
+        "| Linear MPC, deployed | 9.00 | 0.00 | 9.00 | – | – | – |\n"
         "| NN-MPC | 0.00 | 10.00 | 10.00 | 5.97 | 2.80 | 8.77 |\n")
 
 

@@ -17,7 +17,7 @@ NB1, NB3 = "01_data_collection_pi", "03_nnarx_training"
 SOURCES = {"n_train": (NB1, "n_train"), "n_train_seq": (NB3, "n_train"),
            **{k: (NB1, k) for k in ("train_duration_s", "val_duration_s", "T_low", "T_high", "hold_min_s",
                                     "hold_max_s", "Kp", "Ki")},
-           **{k: ("02_linear_model_mle", k) for k in ("burn_in", "settle_s")},
+           **{k: ("02_linear_model_mle", k) for k in ("burn_in", "settle_s", "deployed_structure")},
            **{k: (NB3, k) for k in ("N", "hidden", "loss_mode", "max_epochs", "tol", "lr",
                                                      "n_val", "seq_len", "model_period_s")}}
 

@@ -115,6 +115,23 @@ def test_linear_predictor_by_hand():
     assert math.isnan(p.innovation(math.nan, np.zeros(2)))  # coasts
 
 
+def test_linear_predictor_with_the_heat_loss_term_is_the_models_step():
+    """With the loss term (ell = 0.01 toward 50 degC) and L = 0 the prediction is the model's own step,
+    affine term included: from [40, 40] at zero input x^1 rises by ell (50 - 40) = 0.1 K in one period and
+    x^2 by a * 0.1 = 0.05 K in the next, so readings of 40 have innovations 0, -0.05, ...; without the term
+    they would all be 0. make_monitor passes the model's term on (zero for the paper's eq. 4)."""
+    m = LinearModel(a=0.5, b_h=0.7, b_c=-1.5, Q=np.diag([1e-3, 1e-4]), R=1e-2, ell=0.01, T_loss=50.0)
+    p = LinearPredictor(m.A, m.B, m.C, np.zeros((2, 1)), period_s=6, c=m.c)
+    x = np.array([40.0, 40.0])
+    assert math.isnan(p.innovation(40.0, np.zeros(2)))
+    for _ in range(3):
+        x = m.step(x, np.zeros(2))
+        assert p.innovation(40.0, np.zeros(2)) == pytest.approx(40.0 - x[1], abs=1e-12)
+    assert x[1] == pytest.approx(40.0 + 0.05 + 0.5 * (0.199 - 0.05), abs=1e-12)  # the model's x^2 after 3
+    np.testing.assert_array_equal(experiments.make_monitor(m).predictor.c, m.c)
+    np.testing.assert_array_equal(experiments.make_monitor(_model()).predictor.c, np.zeros(2))
+
+
 def test_model_check_alarms_on_a_reading_that_ignores_the_heater():
     """The reading stays at 40 while the model, driven at full heat, predicts 0.7 K more each period: the
     innovations grow, the CUSUM passes its limit; with the predictor's L = 0 the first alarm is at the k-th

@@ -84,10 +84,12 @@ class MonitorLimits:
         Allowance and limit of the model check's CUSUM [K per model step, K]. The innovations of eq. (4)
         reach 2 K on ramps (the cooling gain depends on the temperature); the allowance of 0.5 K lets the
         CUSUM forget such errors. The limit is twice the largest CUSUM over the fault-free runs of notebook
-        05's seed study (5 seeds, 4 controllers) with the deployed filter's gain: 5.99 K, so 12 K. (With the
-        uncentred ALS filter of earlier versions, whose higher gain follows the ramps more closely, it was
-        2.9 K and the limit 6 K.) Notebook 05 prints the largest :attr:`PlausibilityMonitor.peak_cusum` of its
-        runs and fails when the limit is less than 1.5 times it.
+        05's seed study (5 seeds, 4 controllers) with the deployed model (its dynamics and its filter's
+        gain), rounded up to a whole kelvin: 4.64 K, so 10 K. (Earlier versions of the deployed model: 5.99
+        K and 12 K with the paper's dynamics and the centred ALS filter; 2.9 K and 6 K with the uncentred
+        one, whose higher gain follows the ramps more closely.) Notebook 05 prints the largest
+        :attr:`PlausibilityMonitor.peak_cusum` of its runs and fails when the limit is less than 1.5 times
+        it.
     """
 
     quant_K: float = 0.1
@@ -98,7 +100,7 @@ class MonitorLimits:
     offset_tau_s: float = 300.0
     clear_s: int = 30
     cusum_drift_K: float = 0.5
-    cusum_limit_K: float = 12.0
+    cusum_limit_K: float = 10.0
 
     def __post_init__(self):
         for name in ("quant_K", "stuck_duty", "max_rate_K_s", "max_gap_K", "offset_tau_s", "cusum_drift_K",
@@ -112,11 +114,13 @@ class MonitorLimits:
 class LinearPredictor:
     r"""One-step predictor of the feed temperature from eq. (4) with a steady gain, for the model check:
 
-    .. math:: \hat x_{k|k-1} = A\hat x_{k-1|k-2} + B u_{k-1} + L e_{k-1}, \qquad e_k = y_k - C\hat x_{k|k-1}
+    .. math:: \hat x_{k|k-1} = A\hat x_{k-1|k-2} + B u_{k-1} + c + L e_{k-1}, \qquad
+              e_k = y_k - C\hat x_{k|k-1}
 
-    ``A``, ``B``, ``C``, ``L`` from a :class:`~tcu_lib.models.linear.LinearModel` and its steady predictor
-    gain (:func:`tcu_lib.study.experiments.make_monitor` builds it); ``period_s`` the model period. A
-    non-finite reading gives no innovation and no correction (the prediction coasts).
+    ``A``, ``B``, ``C``, ``L`` and the affine term ``c`` (the heat-loss term's :math:`[\ell T_{loss}, 0]'`;
+    zero, the default, for the paper's eq. 4) from a :class:`~tcu_lib.models.linear.LinearModel` and its
+    steady predictor gain (:func:`tcu_lib.study.experiments.make_monitor` builds it); ``period_s`` the model
+    period. A non-finite reading gives no innovation and no correction (the prediction coasts).
     """
 
     A: np.ndarray
@@ -124,6 +128,7 @@ class LinearPredictor:
     C: np.ndarray
     L: np.ndarray
     period_s: int
+    c: np.ndarray = field(default_factory=lambda: np.zeros(2))
     x: np.ndarray | None = field(default=None, init=False)
     e: float = field(default=math.nan, init=False)
 
@@ -138,8 +143,8 @@ class LinearPredictor:
                 self.x, self.e = np.array([y, y], dtype=float), 0.0
             return math.nan
         correction = self.L[:, 0] * self.e if math.isfinite(self.e) else 0.0
-        # x_{k|k-1} = A x_{k-1|k-2} + B u_{k-1} + L e_{k-1}
-        self.x = self.A @ self.x + self.B @ np.asarray(u_prev, dtype=float) + correction
+        # x_{k|k-1} = A x_{k-1|k-2} + B u_{k-1} + c + L e_{k-1}
+        self.x = self.A @ self.x + self.B @ np.asarray(u_prev, dtype=float) + self.c + correction
         # e_k = y_k - C x_{k|k-1}
         self.e = y - float((self.C @ self.x)[0]) if math.isfinite(y) else math.nan
         return self.e

@@ -34,9 +34,10 @@ from . import metrics
 
 #: The paper's linear MPC: eq. (16), its Kalman filter with the maximum-likelihood noise model (III-B).
 LINEAR_MLE = "Linear MPC, MLE noise model"
-#: The linear MPC as deployed (beyond the paper): the same model, its filter's Q and R from ALS on the
-#: identification data (:func:`tcu_lib.models.linear.als.deployed_noise_model`).
-LINEAR_ALS = "Linear MPC, ALS noise model"
+#: The linear MPC as deployed (beyond the paper): eq. (4) with the heat-loss term where the identification
+#: data's likelihood-ratio test asks for it, its filter's Q and R from ALS on the same data
+#: (:func:`tcu_lib.models.linear.deploy.deployed_linear_model`).
+LINEAR_ALS = "Linear MPC, deployed"
 #: Controllers of Table 1, the paper's three in its order, the deployed linear MPC after its reference row.
 CONTROLLERS = ("PI", LINEAR_MLE, LINEAR_ALS, "NN-MPC")
 
@@ -61,10 +62,12 @@ def controller_factories(linear: LinearModel, nnarx: NNARX, Kp: float, Ki: float
     """One function per controller of the comparison that builds it fresh (the PI of data collection and
     the MPC with either model); a study builds only the controllers it runs.
 
-    ``deployed`` is the linear model with the deployed noise model (notebook 02's ``linear_deployed.json``):
-    it adds the row :data:`LINEAR_ALS` (same dynamics as ``linear``, so the two linear MPCs differ only in
-    their Kalman filter). Without it the comparison has the paper's three rows. ``cooler=False`` (a
-    heater-only unit) makes the PI heat only; the MPCs keep an actuator whose model gain is 0 at 0.
+    ``deployed`` is the deployed linear model (notebook 02's ``linear_deployed.json``): it adds the row
+    :data:`LINEAR_ALS` (the dynamics the identification data choose, with or without the heat-loss term,
+    and the ALS noise model; with ``deployed_structure="paper"`` in notebook 02 the same dynamics as
+    ``linear``, so that the two linear MPCs differ only in their Kalman filter). Without it the comparison
+    has the paper's three rows. ``cooler=False`` (a heater-only unit) makes the PI heat only; the MPCs keep
+    an actuator whose model gain is 0 at 0.
     """
     out: dict[str, Callable[[], Controller]] = {
         "PI": lambda: PIController(Kp=Kp, Ki=Ki, cooler=cooler),
@@ -85,9 +88,11 @@ def make_controllers(linear: LinearModel, nnarx: NNARX, Kp: float, Ki: float, ho
 
 def make_monitor(model: LinearModel, limits: MonitorLimits | None = None) -> PlausibilityMonitor:
     """The plausibility monitor of the study: all checks of :mod:`tcu_lib.loop.monitor`, the model check with
-    eq. (4) of ``model`` (its dynamics and the steady predictor gain of its noise model)."""
+    eq. (4) of ``model`` (its dynamics, with the heat-loss term if it has one, and the steady predictor gain
+    of its noise model)."""
     L = steady_predictor_gain(model, model.Q, max(model.R, VARIANCE_FLOOR))
-    return PlausibilityMonitor(limits, LinearPredictor(model.A, model.B, model.C, L, int(model.dt)))
+    return PlausibilityMonitor(limits, LinearPredictor(model.A, model.B, model.C, L, int(model.dt),
+                                                       c=np.asarray(model.c, dtype=float).reshape(2)))
 
 
 def unit(variant: str | TCUParams) -> TCUParams:

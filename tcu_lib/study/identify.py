@@ -2,10 +2,10 @@
 
 A plant variant or a sensor-noise level changes what the models must learn, so the sensitivity study
 identifies them again for each :class:`Condition`, with the steps and the default settings of notebooks 01
-(PI data collection), 02 (eq. (4) by maximum likelihood, the ALS noise model of the deployed filter) and 03
-(the NNARX of eqs. (6)-(13)); :data:`SETTINGS` holds those defaults once more, and a test checks them
-against the notebooks' parameter cells. The NNARX training seed is part of the condition: it is a factor of
-the study of its own.
+(PI data collection), 02 (eq. (4) by maximum likelihood; the deployed model, its structure chosen by the
+likelihood-ratio test and its noise model by ALS) and 03 (the NNARX of eqs. (6)-(13)); :data:`SETTINGS`
+holds those defaults once more, and a test checks them against the notebooks' parameter cells. The NNARX
+training seed is part of the condition: it is a factor of the study of its own.
 
 :func:`identify_all` runs the conditions on the sweep's Dask client, and caches each condition's three model
 files (by the condition's key and :func:`~tcu_lib.study.sweep.code_hash`) under ``<cache>/models/``.
@@ -24,7 +24,7 @@ from typing import Any
 
 from .. import io
 from ..data import dataset, resample
-from ..models.linear import FitError, als, fit_mle
+from ..models.linear import FitError, deploy, fit_mle
 from ..models.nnarx import train
 from ..plant import VARIANTS
 from . import sweep
@@ -35,7 +35,7 @@ SETTINGS: dict[str, Any] = {
     "n_train": 4, "train_duration_s": 2940, "val_duration_s": 4200, "T_low": 30.0, "T_high": 80.0,
     "hold_min_s": 120.0, "hold_max_s": 600.0, "Kp": 0.4, "Ki": 0.002,
     # notebook 02
-    "burn_in": 10, "settle_s": 180.0,
+    "burn_in": 10, "settle_s": 180.0, "deployed_structure": "test",
     # notebook 03
     "N": 8, "hidden": 10, "loss_mode": "free_run", "max_epochs": 1500, "tol": 1e-4, "lr": 0.003,
     "n_train_seq": 84, "n_val": 32, "seq_len": 133, "model_period_s": 6.0,
@@ -96,6 +96,19 @@ def collect_data(condition: Condition, folder: str | Path) -> dataset.Dataset:
     return dataset.load_dataset(folder)
 
 
+def _noting(notes: list[str], fn: Any, *args: Any, **kwargs: Any) -> Any:
+    """``fn(*args, **kwargs)`` with its UserWarnings appended to ``notes`` (as text) instead of shown; other
+    warnings pass through."""
+    with warnings.catch_warnings(record=True) as caught:
+        warnings.simplefilter("always", UserWarning)
+        out = fn(*args, **kwargs)
+    notes += [str(w.message) for w in caught if issubclass(w.category, UserWarning)]
+    for w in caught:
+        if not issubclass(w.category, UserWarning):
+            warnings.warn_explicit(w.message, w.category, w.filename, w.lineno)
+    return out
+
+
 def identify(condition: Condition) -> dict[str, Any]:
     """Collect the data set of ``condition`` and fit its three models; return the model files' texts.
 
@@ -109,14 +122,11 @@ def identify(condition: Condition) -> dict[str, Any]:
         dt = s["model_period_s"]
         train6 = [resample(df, period_s=dt) for df in data.train.values()]
         val6 = resample(next(iter(data.validation.values())), period_s=dt)
-        with warnings.catch_warnings(record=True) as caught:  # noise variances on the edge of their
-            warnings.simplefilter("always", UserWarning)     # admissible set are expected (notebook 02)
-            linear = fit_mle(train6, burn_in=s["burn_in"], dt=dt)
-        notes = [str(w.message) for w in caught if issubclass(w.category, UserWarning)]
-        for w in caught:
-            if not issubclass(w.category, UserWarning):
-                warnings.warn_explicit(w.message, w.category, w.filename, w.lineno)
-        deployed, _ = als.deployed_noise_model(linear, list(data.train.values()), settle_s=s["settle_s"])
+        # noise variances on the edge of their admissible set are expected (notebook 02): kept as notes
+        notes: list[str] = []
+        linear = _noting(notes, fit_mle, train6, burn_in=s["burn_in"], dt=dt)
+        deployed = _noting(notes, deploy.deployed_linear_model, linear, list(data.train.values()),
+                           structure=s["deployed_structure"], settle_s=s["settle_s"]).model
         seq_len = min(s["seq_len"], min(len(d) for d in train6 + [val6]) - 1)
         result = train({"N": s["N"], "hidden": s["hidden"], "dt": dt}, train6, val6,
                        loss_mode=s["loss_mode"], n_train=s["n_train_seq"], n_val=s["n_val"], seq_len=seq_len,

@@ -2,19 +2,27 @@ r"""Hold experiments: what a controller spends holding one temperature, against 
 
 Holding a constant reference, the unit needs only the duty that balances its losses
 (:func:`tcu_lib.plant.steady_duty`). Everything a controller uses beyond it is spent on noise: for the linear
-MPC of eq. (16) the mechanism is its Kalman filter. :math:`x^1` of eq. (4) is an integrator, so an estimated
-deviation of :math:`\hat x^1` never decays in the model; the terminal equality then makes the MPC undo it
-within the horizon whatever :math:`\lambda` is, and with a large gain on :math:`x^1` (a large :math:`q_1/R`)
-every sensor fluctuation is such a deviation. The plant's losses are missing from eq. (4) too, so a deviation
-upward can only be undone by the cooler; the heater pays for it afterwards.
+MPC of eq. (16) the mechanism is its Kalman filter together with the model's lack of losses. :math:`x^1` of
+eq. (4) is an integrator, so an estimated deviation of :math:`\hat x^1` never decays in the model; the
+terminal equality then makes the MPC undo it within the horizon whatever :math:`\lambda` is, and with a
+large gain on :math:`x^1` (a large :math:`q_1/R`) every sensor fluctuation is such a deviation. Without
+losses the model can lower :math:`x^1` only with the cooler, so a deviation upward is undone by cooling and
+the heater pays for it afterwards: the noise is rectified into energy. With the heat-loss term of the
+deployed model (:func:`tcu_lib.models.linear.deploy.deployed_linear_model`) the model lowers :math:`x^1` by
+holding the heater back, and the same deviations cost nothing on average: measured on the study's models
+(notebook 05, 55 degC, seed 7), 0.96-0.99 times the need for every :math:`q_1/R` from 0.001 to 30, against
+0.99 to 8.5 times without the term.
 
-:func:`hold_energy` runs one hold and measures the energy of eq. (14) over it; :func:`noise_sweep` repeats it
-for a range of :math:`q_1/R` of the filter (everything else fixed) and shows where the energy leaves the
-plant's need. That sweep is an audit, not a tuning: the deployed filter takes its covariances from the
-identification data (:func:`tcu_lib.models.linear.als.deployed_noise_model`), never from this curve.
+:func:`hold_energy` runs one hold and measures the energy of eq. (14) over it, :func:`hold_table` for several
+controllers and temperatures; :func:`noise_sweep` repeats it for a range of :math:`q_1/R` of the filter
+(everything else fixed) and shows where the energy leaves the plant's need. That sweep is an audit, not a
+tuning: the deployed model takes its structure and its covariances from the identification data
+(:func:`tcu_lib.models.linear.deploy.deployed_linear_model`), never from this curve.
 """
 
 from __future__ import annotations
+
+from collections.abc import Callable
 
 import numpy as np
 import pandas as pd
@@ -63,26 +71,49 @@ def hold_energy(controller: Controller, T: float, seed: int, *, variant: str | T
             "tracking_true": float(np.mean((w.T_feed_true - w.r) ** 2))}
 
 
-def _filter_Q(model: LinearModel, ratio: float) -> np.ndarray:
-    r"""The filter's Q with :math:`q_1 = ` ``ratio`` :math:`\cdot R` and the model's :math:`q_2`."""
-    return np.diag([float(ratio) * model.R, model.Q[1, 1]])
+def hold_table(factories: dict[str, Callable[[], Controller]], temperatures, seed: int,
+               **kwargs) -> pd.DataFrame:
+    """:func:`hold_energy` of every controller (a fresh one from its factory, as
+    :func:`tcu_lib.study.experiments.controller_factories` gives them) at every temperature [degC].
+
+    Returns one row per controller and temperature: ``controller``, ``T``, and :func:`hold_energy`'s
+    ``ratio``, ``heat``, ``cool``, ``need`` and ``tracking_true``; ``kwargs`` go to :func:`hold_energy`.
+    """
+    rows = []
+    for T in temperatures:
+        for name, make in factories.items():
+            h = hold_energy(make(), float(T), seed, **kwargs)
+            rows.append({"controller": name, "T": float(T),
+                         **{k: h[k] for k in ("ratio", "heat", "cool", "need", "tracking_true")}})
+    return pd.DataFrame(rows)
+
+
+def _filter_Q(model: LinearModel, ratio: float, R: float | None = None,
+              q2: float | None = None) -> np.ndarray:
+    r"""The filter's Q with :math:`q_1 = ` ``ratio`` :math:`\cdot R` and :math:`q_2` (both the model's
+    unless given)."""
+    R = model.R if R is None else R
+    return np.diag([float(ratio) * R, model.Q[1, 1] if q2 is None else q2])
 
 
 def noise_sweep(model: LinearModel, q1_over_R, T: float, seeds, *, horizon: int = HORIZON,
-                lam: float = LAMBDA, **kwargs) -> pd.DataFrame:
+                lam: float = LAMBDA, R: float | None = None, q2: float | None = None,
+                **kwargs) -> pd.DataFrame:
     r"""Hold energy of the linear MPC for filters with several :math:`q_1 / R` (R and :math:`q_2` of
-    ``model``; the MPC itself unchanged), averaged over ``seeds``.
+    ``model`` unless given, e.g. the deployed filter's for the paper's model, whose own R is near 0; the
+    MPC itself unchanged), averaged over ``seeds``.
 
     Returns one row per ratio: ``q1``, ``q1/R``, ``K1`` and ``K2`` (the steady Kalman gain on
     :math:`x^1, x^2`), and the means of :func:`hold_energy`'s ``ratio``, ``heat``, ``cool`` and
     ``tracking_true`` over the seeds.
     """
+    R = model.R if R is None else positive(R, "noise_sweep: R")
     rows = []
     for ratio in q1_over_R:
-        Q = _filter_Q(model, ratio)
-        K = steady_kalman_gain(model, Q, model.R)[:, 0]
+        Q = _filter_Q(model, ratio, R, q2)
+        K = steady_kalman_gain(model, Q, R)[:, 0]
         runs = [hold_energy(MPC(model, horizon=horizon, lam=lam), T, int(s), lam=lam,
-                            estimator=KalmanEstimator(model, Q=Q, R=model.R), **kwargs) for s in seeds]
+                            estimator=KalmanEstimator(model, Q=Q, R=R), **kwargs) for s in seeds]
         rows.append({"q1": Q[0, 0], "q1/R": float(ratio), "K1": K[0], "K2": K[1],
                      **{k: float(np.mean([r[k] for r in runs])) for k in ("ratio", "heat", "cool",
                                                                           "tracking_true")}})

@@ -15,8 +15,9 @@ What it writes, all into ``tests/reference/`` (through :mod:`tcu_lib.io`, atomic
     (:func:`tcu_lib.models.nnarx.train`, Section III-D). They are rough but real models (the NNARX's free-run
     validation RMSE is about 1 K); they are test fixtures, not the study's models (those live in ``models/``).
 ``linear_deployed.json``
-    The same linear model with the deployed noise model (:func:`tcu_lib.models.linear.als.
-    deployed_noise_model` on the two training logs): the model of the row "Linear MPC, ALS noise model".
+    The deployed linear model (:func:`tcu_lib.models.linear.deploy.deployed_linear_model` on the two training
+    logs: the heat-loss term where the likelihood-ratio test asks for it, the ALS noise model): the model
+    of the row "Linear MPC, deployed".
 ``nnarx_one_step.json``
     Notebook 03's comparison model (:func:`trap_model`: the study's data set, the one-step reading of eq. 13),
     whose OCP has local minima after steps up: the fixture of the NN-MPC's trap tests in ``test_mpc.py``.
@@ -58,7 +59,7 @@ from tcu_lib import io, paths, settings
 from tcu_lib.data import dataset, resample
 from tcu_lib.loop.references import Steps
 from tcu_lib.models.linear import LinearModel, fit_mle
-from tcu_lib.models.linear.als import deployed_noise_model
+from tcu_lib.models.linear.deploy import deployed_linear_model
 from tcu_lib.models.nnarx import NNARX, TrainResult, train
 from tcu_lib.study import experiments
 
@@ -106,7 +107,7 @@ def versions() -> dict[str, str]:
 def build_models() -> tuple[LinearModel, LinearModel, NNARX, dict, TrainResult]:
     """The linear models and the NNARX of the references, from a seeded PI data set (deterministic).
 
-    Returns the linear model, the same with the deployed noise model, the NNARX, a JSON-ready summary (fit
+    Returns the linear model, the deployed linear model, the NNARX, a JSON-ready summary (fit
     status, fit warnings, NNARX best epoch and RMSE) and the NNARX's training result (saved with its
     settings).
     """
@@ -118,7 +119,8 @@ def build_models() -> tuple[LinearModel, LinearModel, NNARX, dict, TrainResult]:
     with warnings.catch_warnings(record=True) as caught:
         warnings.simplefilter("always")
         linear = fit_mle(train_data)
-    deployed, noise = deployed_noise_model(linear, logs[:N_TRAIN])
+    chosen = deployed_linear_model(linear, logs[:N_TRAIN])
+    deployed, noise = chosen.model, chosen.noise
     result = train(None, train_data, val_data, max_epochs=EPOCHS, seed=TRAIN_SEED, progress=False,
                    input_bounds=(0.0, 1.0))
     nnarx = result.model
@@ -127,7 +129,8 @@ def build_models() -> tuple[LinearModel, LinearModel, NNARX, dict, TrainResult]:
     summary = {
         "linear": {"a": linear.a, "b_h": linear.b_h, "b_c": linear.b_c, "R": linear.R,
                    "status": linear.fit_info["status"], "warnings": [str(w.message) for w in caught]},
-        "linear_deployed": {"q1": noise.q1, "q2": noise.q2, "R": noise.R, "n_samples": noise.n_samples},
+        "linear_deployed": {"q1": noise.q1, "q2": noise.q2, "R": noise.R, "n_samples": noise.n_samples,
+                            "structure": chosen.structure, "ell": deployed.ell, "T_loss": deployed.T_loss},
         "nnarx": {"best_epoch": int(best), "stopped": result.stopped,
                   # free-run validation RMSE [degC] = sqrt(scaled MSE) * y_scale
                   "val_free_run_rmse_degC": float(np.sqrt(result.history["val_free_run"][i_best])

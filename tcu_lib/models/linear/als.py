@@ -28,12 +28,14 @@ right has zero-mean innovations and loses nothing by the centring but one number
 plant is wrong in one known way: it has no heat losses, so in a hold where the heater works against them the
 model predicts a rise of about :math:`b_h u^{heat}` per step that never comes, and the filter answers with
 innovations of a steady mean :math:`\approx -b_h u^{heat} / L_1`. Measured on the study's 12 holds with the
-deployed filter (:func:`innovations` with its steady gain, burn-in dropped): means of -0.04 to -0.10 K in 9
-holds, +0.10 and +0.12 K in two, 3 to 15 standard errors of the mean of white innovations away from zero in 11
-of them. Such a mean is a deterministic error of the model, not noise: uncentred, its square appears as a
-positive autocovariance at every lag, which eq. (4)'s white noises cannot represent, and the least-squares fit
-books it as extra :math:`q_1` (the study's holds: q1/R = 2.4 uncentred, 0.54 centred). ``center=False`` keeps
-the uncentred products.
+ALS filter of the paper's dynamics (:func:`hold_innovations`; notebook 02 prints the table): means of -0.04 to
+-0.10 K in 9 holds, +0.10 and +0.12 K in two, 3 to 15 standard errors of the mean of white innovations away
+from zero in 11 of them. The deployed model's heat-loss term
+(:func:`~tcu_lib.models.linear.deploy.deployed_linear_model`) does not remove them: its fitted line of losses
+errs in the holds too (means up to 0.24 K). Such a mean is a deterministic error of the model, not noise:
+uncentred, its square appears as a positive autocovariance at every lag, which eq. (4)'s white noises cannot
+represent, and the least-squares fit books it as extra :math:`q_1` (the study's holds, paper's dynamics: q1/R
+= 2.4 uncentred, 0.54 centred). ``center=False`` keeps the uncentred products.
 
 Which data: ALS assumes the linear model holds, which for this nonlinear unit is true near an operating
 point, not across a ramp. :func:`settled_holds` cuts the identification experiments to their settled holds
@@ -269,6 +271,38 @@ def measurement_noise_floor(log: pd.DataFrame, settle_s: float = 180.0) -> float
         raise ValueError("measurement_noise_floor: the log has no settled hold of a minute or more")
     d = np.concatenate(diffs)
     return float(np.var(d) / 2.0)
+
+
+def hold_innovations(model: LinearModel, logs: Sequence[pd.DataFrame], *, settle_s: float = 180.0,
+                     burn_in: int = BURN_IN, n_lags: int = N_LAGS) -> tuple[pd.DataFrame, np.ndarray]:
+    """The innovations of ``model``'s own steady filter in the settled holds of ``logs`` (1 s logs): how far
+    each hold's mean innovation is from zero, and how colored the centred innovations are.
+
+    Returns
+    -------
+    (DataFrame, ndarray)
+        One row per hold: ``log`` (its index), ``t0_s`` (start of the hold's used part), ``samples``,
+        ``mean_K`` (the mean innovation), ``se_K`` (its standard error were the innovations white,
+        std / sqrt(n)) and ``z`` = mean / se; and the autocorrelations of the innovations centred per hold,
+        pooled over the holds, at lags ``0..n_lags - 1`` (lag 0 is 1).
+    """
+    L = steady_predictor_gain(model, model.Q, max(model.R, VARIANCE_FLOOR))
+    rows, E = [], []
+    for i, log in enumerate(logs):
+        for seg in settled_holds(resample(log, period_s=model.dt), settle_s):
+            y, u = experiment_arrays(seg, f"hold_innovations: log {i}", period_s=model.dt,
+                                     min_rows=burn_in + n_lags)
+            e = innovations(model, L, y[:, 0], u)[burn_in:]
+            se = float(e.std() / np.sqrt(len(e)))
+            rows.append({"log": i, "t0_s": float(seg["t"].iloc[burn_in]), "samples": len(e),
+                         "mean_K": float(e.mean()), "se_K": se, "z": float(e.mean()) / se})
+            E.append(e - e.mean())
+    if not E:
+        raise ValueError(f"hold_innovations: no settled hold after settle_s = {settle_s:g} s in the "
+                         f"{len(logs)} logs")
+    c = np.array([sum(float(e[j:] @ e[:len(e) - j]) for e in E) / sum(len(e) - j for e in E)
+                  for j in range(n_lags)])
+    return pd.DataFrame(rows), c / c[0]
 
 
 def als_fixed_point(model: LinearModel, segments: Sequence, *, R: float | None = None, n_lags: int = N_LAGS,
