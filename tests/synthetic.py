@@ -101,7 +101,7 @@ def reference_script():
 
 def reference_models() -> dict:
     """The models of ``tests/reference`` (made by its script): ``linear`` (maximum likelihood), ``deployed``
-    (the same with the ALS noise model) and ``nnarx``, keyed like the arguments of
+    (:func:`tcu_lib.models.linear.deploy.deployed_linear_model`) and ``nnarx``, keyed like the arguments of
     :func:`tcu_lib.study.experiments.make_controllers`."""
     from tcu_lib.models.nnarx import NNARX
 

@@ -40,7 +40,8 @@ def test_the_deployed_model_takes_the_loss_term_the_test_asks_for(identification
     chosen = deployed_linear_model(paper, logs)
     assert chosen.structure == "loss" and chosen.test is not None and chosen.test.p_value < 1e-10
     assert chosen.model.T_loss is not None and chosen.model.ell > 0
-    assert "with the heat-loss term: likelihood ratio" in chosen.model.fit_info["structure"] == chosen.reason
+    assert chosen.model.fit_info["structure"] == chosen.reason
+    assert "with the heat-loss term: likelihood ratio" in chosen.reason
     # the same fixed point from another first filter (the paper's noise model): to its tolerance, 1e-6
     again, noise = deployed_noise_model(dataclasses.replace(chosen.model, Q=paper.Q, R=paper.R), logs)
     np.testing.assert_allclose(np.diag(again.Q), np.diag(chosen.model.Q), rtol=1e-5)
@@ -54,6 +55,18 @@ def test_the_deployed_model_takes_the_loss_term_the_test_asks_for(identification
     assert skipped.test is None and skipped.structure == "paper" and (skipped.model.Q == plain.Q).all()
     forced = deployed_linear_model(paper, logs, structure="loss", with_loss=chosen.model)
     assert forced.structure == "loss" and forced.test is None and forced.model.ell == chosen.model.ell
+    fitted = deployed_linear_model(paper, logs, structure="loss")  # the loss model fitted here: the same fit
+    assert fitted.structure == "loss" and fitted.test is None and fitted.model.ell == chosen.model.ell
+
+
+def test_a_test_that_cannot_be_made_keeps_the_papers_dynamics(identification):
+    """A loss model fitted on other data (here: on the first log alone) is not a maximum on these: the
+    likelihood-ratio test refuses the pair, and the deployed model keeps eq. (4) and says why."""
+    paper, logs = identification
+    other = fit_mle([resample(logs[0])], loss=True, initial=paper)
+    chosen = deployed_linear_model(paper, logs, with_loss=other)
+    assert chosen.structure == "paper" and chosen.test is None and chosen.model.T_loss is None
+    assert chosen.reason.startswith("eq. (4): the likelihood-ratio test cannot be made (")
 
 
 def test_the_deployed_model_without_a_loss_fit(identification):
@@ -71,5 +84,7 @@ def test_the_deployed_model_without_a_loss_fit(identification):
         deployed_linear_model(paper, short, structure="LR")
     with pytest.raises(ValueError, match=r"level must be in \(0, 1\), got 1.5"):
         deployed_linear_model(paper, short, level=1.5)
+    with pytest.raises(ValueError, match="with_loss must be a fit with the heat-loss term"):
+        deployed_linear_model(paper, short, with_loss=paper)
     with pytest.raises(ValueError, match="paper must be the fit of eq. \\(4\\) without the loss term"):
         deployed_linear_model(dataclasses.replace(paper, ell=0.01, T_loss=50.0), short)

@@ -56,9 +56,10 @@ def test_deployed_linear_mpc_holds_within_1_5x_of_the_need(holds):
 def test_the_deployed_linear_mpc_holds_on_the_need_elsewhere_too(models, T):
     """Not a property of 55 degC alone: at 40 degC the unit needs a little cooling (its pump heats more than
     it loses), at 65 degC heat; the deployed MPC uses only that actuator, within 1.5x of the need (measured
-    1.05x and 1.00x)."""
+    1.05x and 1.00x) and not much below it (0.9x: a controller that held back would let the temperature
+    drift, true mean square error measured 0.11 and 0.07 K^2; 0.5 K^2 bounds it)."""
     h = noise.hold_energy(MPC(models["deployed"]), T, SEED)
-    assert h["ratio"] < 1.5, h
+    assert 0.9 < h["ratio"] < 1.5 and h["tracking_true"] < 0.5, h
     assert (h["heat"] == 0.0) if T == 40.0 else (h["cool"] == 0.0), h
 
 
@@ -86,11 +87,12 @@ def test_hold_table_is_hold_energy_per_controller_and_temperature(models):
     """One row per controller and temperature, each the hold of a fresh controller: the same numbers as
     :func:`noise.hold_energy` called directly (to the bit: the runs are deterministic)."""
     factories = experiments.controller_factories(**models, **GAINS)
-    pi = {"PI": factories["PI"]}
-    table = noise.hold_table(pi, (45.0, 65.0), SEED, duration_s=400.0, settle_s=100.0)
-    assert list(table["T"]) == [45.0, 65.0] and list(table.controller) == ["PI", "PI"]
+    two = {name: factories[name] for name in ("PI", experiments.LINEAR_ALS)}
+    table = noise.hold_table(two, (45.0, 65.0), SEED, duration_s=400.0, settle_s=100.0)
+    assert list(table["T"]) == [45.0, 45.0, 65.0, 65.0]
+    assert list(table.controller) == ["PI", experiments.LINEAR_ALS] * 2
     for _, row in table.iterrows():
-        h = noise.hold_energy(factories["PI"](), row["T"], SEED, duration_s=400.0, settle_s=100.0)
+        h = noise.hold_energy(two[row["controller"]](), row["T"], SEED, duration_s=400.0, settle_s=100.0)
         assert all(row[k] == h[k] for k in ("ratio", "heat", "cool", "need", "tracking_true")), (row, h)
 
 

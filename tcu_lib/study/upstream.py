@@ -17,7 +17,7 @@ from ..models.linear import LinearModel
 from ..models.nnarx import NNARX
 
 LINEAR_FILE, LINEAR_PRODUCER = "linear.json", "02_linear_model_mle"
-#: The same model with the deployed noise model (ALS), also written by notebook 02.
+#: The deployed linear model (structure by the likelihood-ratio test, ALS noise model), also by notebook 02.
 DEPLOYED_FILE = "linear_deployed.json"
 NNARX_FILE, NNARX_PRODUCER = "nnarx.json", "03_nnarx_training"
 
@@ -41,7 +41,7 @@ def _require(path: Path, producer: str) -> None:
 
 def load_linear(models_dir: str | Path, data: Dataset | None = None, deployed: bool = False) -> LinearModel:
     """The linear model of notebook 02, checked against ``data`` (its training experiments) if given;
-    with ``deployed`` the same model with the deployed (ALS) noise model."""
+    with ``deployed`` the deployed linear model (:mod:`tcu_lib.models.linear.deploy`)."""
     path = Path(models_dir) / (DEPLOYED_FILE if deployed else LINEAR_FILE)
     _require(path, LINEAR_PRODUCER)
     model = LinearModel.load(path)

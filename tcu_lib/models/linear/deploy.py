@@ -45,7 +45,8 @@ class DeployedModel:
     structure : str
         ``"paper"`` or ``"loss"``: the dynamics used.
     test : LikelihoodRatioTest or None
-        The test of the loss term (None where the loss model was not fitted or could not be).
+        The test of the loss term (None for ``structure`` "paper" or "loss", and where the loss model could
+        not be fitted or the test not be made).
     reason : str
         Why this structure, in words (also in ``model.fit_info["structure"]``).
     """
@@ -68,7 +69,7 @@ def deployed_linear_model(paper: LinearModel, logs: Sequence[pd.DataFrame], *, s
     :math:`-\ell (x^1 - T_{loss})` (``fit_mle(..., loss=True)``, ``docs/linear_loss.md``), as
     ``structure`` says: ``"test"`` (the default) takes the loss term where the likelihood-ratio test rejects
     :math:`\ell = 0` at ``level`` (:func:`~tcu_lib.models.linear.likelihood_ratio_test`). On the simulated
-    units the test rejects it by far (the study's data: p = 1e-52), also on a unit simulated without any heat
+    units the test rejects it by far (the study's data: p = 9e-52), also on a unit simulated without any heat
     loss (p = 3e-11, two 40-minute logs): the term then stands for the model's other steady errors at an
     operating point (the cooling gain that depends on temperature), which the filter would otherwise see as
     a drift.
@@ -110,7 +111,8 @@ def deployed_linear_model(paper: LinearModel, logs: Sequence[pd.DataFrame], *, s
     Raises
     ------
     ValueError
-        An unknown ``structure``; ``structure="loss"`` where the loss model cannot be fitted
+        An unknown ``structure`` or ``level``; a ``paper`` with the loss term or a ``with_loss`` without it;
+        ``structure="loss"`` where the loss model cannot be fitted
         (:class:`~tcu_lib.models.linear.FitError` in the message); errors of
         :func:`~tcu_lib.models.linear.als.deployed_noise_model`.
     """
@@ -129,23 +131,31 @@ def deployed_linear_model(paper: LinearModel, logs: Sequence[pd.DataFrame], *, s
             try:
                 with warnings.catch_warnings():  # ell on its edge (no loss in the data): the test says so
                     warnings.filterwarnings("ignore", message="fit_mle: (ell|T_loss)")
-                    with_loss = fit_mle(train, burn_in=paper.burn_in, dt=paper.dt, loss=True, initial=paper)
+                    with_loss = fit_mle(train, burn_in=paper.burn_in, dt=paper.dt, P0=paper.P0, loss=True,
+                                        initial=paper)
             except FitError as exc:
                 if structure == "loss":
                     raise ValueError(f"deployed_linear_model: the loss model cannot be fitted ({exc})"
                                      ) from exc
                 with_loss, reason = None, f"eq. (4): the loss model could not be fitted ({exc})"
+        if with_loss is not None and with_loss.T_loss is None:
+            raise ValueError("deployed_linear_model: with_loss must be a fit with the heat-loss term "
+                             "(fit_mle(..., loss=True))")
         if with_loss is None:
             base = paper
         elif structure == "loss":
             base, reason = with_loss, "eq. (4) with the heat-loss term (structure = 'loss')"
         else:
-            test = likelihood_ratio_test(paper, with_loss, train)
-            take = test.rejects(level)
-            base = with_loss if take else paper
-            reason = (f"eq. (4) {'with' if take else 'without'} the heat-loss term: likelihood ratio "
-                      f"{test.statistic:.1f}, p = {test.p_value:.2g} "
-                      f"({'<' if take else '>='} {level:g})")
+            try:
+                test = likelihood_ratio_test(paper, with_loss, train)
+            except ValueError as exc:  # the two fits are not comparable maxima on these data
+                base, reason = paper, f"eq. (4): the likelihood-ratio test cannot be made ({exc})"
+            else:
+                take = test.rejects(level)
+                base = with_loss if take else paper
+                reason = (f"eq. (4) {'with' if take else 'without'} the heat-loss term: likelihood ratio "
+                          f"{test.statistic:.1f}, p = {test.p_value:.2g} "
+                          f"({'<' if take else '>='} {level:g})")
     model, noise = deployed_noise_model(base, logs, settle_s=settle_s, n_lags=n_lags, center=center)
     info = dict(model.fit_info or {})
     info["structure"] = reason
