@@ -11,7 +11,7 @@ IPOPT_QUIET: dict = {"ipopt.print_level": 0, "print_time": False, "ipopt.sb": "y
 #: IPOPT return statuses accepted as a solution.
 SUCCESS_STATUSES = ("Solve_Succeeded", "Solved_To_Acceptable_Level")
 #: Numeric codes of the statuses, logged as ``info["status_code"]``: IPOPT's ApplicationReturnStatus values,
-#: and codes >= 100 for the MPC's own checks.
+#: and codes >= 100 for the MPC's own checks and the failures of :mod:`tcu_lib.control.compiled`.
 STATUS_CODES = {
     "Solve_Succeeded": 0, "Solved_To_Acceptable_Level": 1, "Infeasible_Problem_Detected": 2,
     "Search_Direction_Becomes_Too_Small": 3, "Diverging_Iterates": 4, "User_Requested_Stop": 5,
@@ -21,5 +21,6 @@ STATUS_CODES = {
     "Invalid_Number_Detected": -13, "Unrecoverable_Exception": -100, "NonIpopt_Exception_Thrown": -101,
     "Insufficient_Memory": -102, "Internal_Error": -199,
     "nonfinite_state": 101, "nonfinite_model_output": 102, "nonfinite_solution": 103, "exception": 104,
-    "not_solved": 105, "qp_failed": 106, "unknown": 199,
+    "not_solved": 105, "qp_failed": 106, "ip_line_search_failed": 107, "ip_factorization_failed": 108,
+    "unknown": 199,
 }

@@ -114,6 +114,7 @@ from ..checks import positive
 from ..events import Fallback, is_programming_error, resolve_strict
 from ..models.linear import LinearModel
 from ..settings import HORIZON, LAMBDA, MODEL_PERIOD_S
+from .compiled import CompiledSolver
 from .cost import stage_cost
 from .equilibrium import Equilibrium, EquilibriumSolver
 from .estimators import HistoryEstimator, KalmanEstimator
@@ -125,6 +126,8 @@ from .qp import qp_status
 from .solution import TERMINAL_TOL, MPCSolution
 from .starts import toward_target
 
+#: NLP solvers of the lifted NNARX problem (:mod:`tcu_lib.control.compiled`).
+SOLVERS = ("ipopt", "compiled")
 #: Weight rho of the exact l1 penalty on the terminal slacks [K^2 per K]; see the module notes.
 RHO = 1.0e4
 #: Analog inputs closer than this to 0 or 1 are snapped to the bound before they reach the modulator.
@@ -192,6 +195,10 @@ class MPC:
         (:mod:`tcu_lib.control.qp`; one solve per tick, no second guess). None (default): IPOPT.
     ipopt_options : dict, optional
         Extra IPOPT options (names without the ``ipopt.`` prefix) for every solve.
+    solver : {"ipopt", "compiled"}
+        NLP solver of the lifted NNARX problem: IPOPT (default), or the compiled interior-point solver of
+        :mod:`tcu_lib.control.compiled` (the same KKT point, several times faster; needs a C compiler).
+        A compiled solve that fails is repeated with IPOPT from the same guess before any fallback.
     strict : bool, optional
         Re-raise programming errors from :meth:`step` instead of falling back (:mod:`tcu_lib.events`);
         default the environment's ``TCU_STRICT``.
@@ -236,7 +243,7 @@ class MPC:
                  max_wall_time: float = 2.5,
                  tol: float = 1e-8, r_range: tuple[float, float] | None = None,
                  derivatives: str = "hand", qp_solver: str | None = None, ipopt_options: dict | None = None,
-                 strict: bool | None = None):
+                 solver: str = "ipopt", strict: bool | None = None):
         self.m = PredictionModel(model)
         self.model = model
         if not isinstance(horizon, int | np.integer) or isinstance(horizon, bool) or horizon < 1:
@@ -277,6 +284,13 @@ class MPC:
             raise ValueError(f"MPC: qp_solver applies to the linear model (eq. 16 with eq. 4 is a QP); the "
                              f"NNARX problem is a nonconvex NLP, got qp_solver={qp_solver!r}")
         self.qp_solver = qp_solver
+        if solver not in SOLVERS:
+            raise ValueError(f"MPC: solver must be one of {SOLVERS}, got {solver!r}")
+        if solver == "compiled" and not (self.m.kind == "nnarx" and formulation == "lifted"):
+            raise ValueError(f"MPC: solver='compiled' solves the lifted NNARX problem only (model NNARX, "
+                             f"formulation 'lifted'), got a {self.m.kind} model with formulation "
+                             f"{formulation!r}")
+        self.solver = solver
         self.ocp = OCP(self.m, self.horizon, self.lam, formulation, derivatives)
         # bound_relax_factor 0: by default IPOPT relaxes every bound by 1e-8; with ~60 inputs at a bound that
         # moves the terminal state by ~5e-7 K (measured against an exact QP solver). Unrelaxed, u stays inside
@@ -299,14 +313,22 @@ class MPC:
         warm.update({f"ipopt.{k}": v for k, v in (ipopt_options or {}).items()})
         tag = f"mpc_{self.m.kind}_{formulation}"
         self._solver_warm: Any
+        self._solver_cold: Any
         if qp_solver is not None:
             # a convex QP: one optimum, so no warm start of multipliers and no second start
             self._solver_cold = build_qp_solver(f"{tag}_{qp_solver}", qp_solver, self.ocp.nlp)
             self._solver_warm, self.second_guess, self.multi_start = None, False, False
         else:
-            self._solver_cold = ca.nlpsol(f"{tag}_cold", "ipopt", self.ocp.nlp, cold)
+            self._ipopt_cold = ca.nlpsol(f"{tag}_cold", "ipopt", self.ocp.nlp, cold)
+            self._solver_cold = self._ipopt_cold
             self._solver_warm = (ca.nlpsol(f"{tag}_warm", "ipopt", self.ocp.nlp, warm) if dual_warm_start
                                  else None)
+            if solver == "compiled":
+                compiled = CompiledSolver(self.ocp, tol=self.tol, warm=False)
+                self._solver_cold = compiled
+                self._solver_warm = (CompiledSolver(self.ocp, tol=self.tol, warm=True) if dual_warm_start
+                                     else None)
+                self.ocp.fast_outputs = compiled.outputs  # rollouts of the guesses, compiled
         self._eq_solver = EquilibriumSolver(self.m, self.lam)
         self._eq_cache: OrderedDict[float, Equilibrium] = OrderedDict()
         self.reset()
@@ -407,8 +429,12 @@ class MPC:
         # the model and the first stage cost at the current state with the target input: a NaN or an
         # overflow here (a corrupt model, an absurd state) would only make IPOPT fail after some work
         with np.errstate(all="ignore"):
-            finite = bool(np.all(np.isfinite(np.array(self.m.f(x, eq.u))))
-                          and np.isfinite(stage_cost(self.m.y_of(x), eq.u, r, self.lam)))
+            if self.ocp.fast_outputs is not None:  # compiled: the rollout under u_eq (NaN if not finite)
+                y_next = self.ocp.fast_outputs(x, np.tile(eq.u, (Np, 1)))[0]
+                finite = bool(np.isfinite(y_next) and np.isfinite(stage_cost(x[-3], eq.u, r, self.lam)))
+            else:
+                finite = bool(np.all(np.isfinite(np.array(self.m.f(x, eq.u))))
+                              and np.isfinite(stage_cost(self.m.y_of(x), eq.u, r, self.lam)))
         if not finite:
             return self._failed("nonfinite_model_output", t0, x, r, terminal, eq)
 
@@ -475,7 +501,10 @@ class MPC:
             if best is None or (cand.success and (not best.success or cand.nlp_objective < best.nlp_objective
                                                   - 1e-9 * (1.0 + abs(best.nlp_objective)))):
                 best = cand
-            if label == "shifted+dual" and not cand.success and self.second_guess:
+            if isinstance(solver, CompiledSolver) and not cand.success:
+                # the compiled solver did not converge: IPOPT from the same guess, before anything else
+                attempts.insert(0, (f"{label}/ipopt", self._ipopt_cold, w0, None, None))
+            elif label.split("/")[0] == "shifted+dual" and not cand.success and self.second_guess:
                 attempts.append(cold())  # the dual warm start failed: try once more from the cold guess
             if not attempts and not headed and (target_changed or not best.success or best.terminal_relaxed):
                 # nonconvex NNARX problem: also start from a plan heading for the target at full power
@@ -515,8 +544,12 @@ class MPC:
             lam_x, lam_g = np.array(sol["lam_x"]).ravel(), np.array(sol["lam_g"]).ravel()
             if np.all(np.isfinite(w)):
                 U = V.get(w, "U").T.copy()
-                y_, x_N, stage_, pen_ = self.ocp.evaluate(w, p)
-                y, xN, stage, pen = np.array(y_).ravel(), np.array(x_N).ravel(), float(stage_), float(pen_)
+                if "stage" in sol:  # the compiled solver returns the plan's outputs and costs itself
+                    y, xN, stage, pen = sol["y"], sol["x_N"], float(sol["stage"]), float(sol["penalty"])
+                else:
+                    y_, x_N, stage_, pen_ = self.ocp.evaluate(w, p)
+                    y, xN = np.array(y_).ravel(), np.array(x_N).ravel()
+                    stage, pen = float(stage_), float(pen_)
                 viol = float(np.max(np.abs(xN - eq.x)))
             if np.all(np.isfinite(lam_g)):
                 lam = lam_g[G.slices["term"]]

@@ -23,6 +23,7 @@ marks as absent (``b_c = 0``) gets the upper bound 0 (:attr:`PredictionModel.u_m
 
 from __future__ import annotations
 
+from collections.abc import Callable
 from typing import TYPE_CHECKING
 
 import casadi as ca
@@ -147,6 +148,8 @@ class OCP:
         # hand-written derivatives of the lifted NNARX problem (matrix form; the tests compare them with
         # CasADi's own derivatives of self.nlp); derivatives="casadi" keeps CasADi's
         self.options: dict = {}
+        #: Optional compiled rollout (x0, U) -> y_1..y_Np of the lifted NNARX (set by MPC(solver="compiled"))
+        self.fast_outputs: Callable[[np.ndarray, np.ndarray], np.ndarray] | None = None
         if self.lifted and derivatives == "hand":
             self.options = {"jac_g": lifted_jacobian(m, self), "hess_lag": lifted_hessian(m, self)}
 
@@ -169,11 +172,27 @@ class OCP:
             ubx[V.slices[s]] = 0.0 if hard else np.inf  # hard: slacks fixed to 0, eq. (16e) exactly
         return lbx, ubx
 
+    def predict_outputs(self, x0: np.ndarray, U: np.ndarray) -> np.ndarray:
+        """Outputs y_1 .. y_Np of the model's rollout from x0 under the plan U (Np, 2)."""
+        if self.fast_outputs is not None:
+            return self.fast_outputs(x0, U)
+        return np.array(self.outputs(self.rollout(x0, np.asarray(U, dtype=float).T))).ravel()
+
     def guess(self, x0: np.ndarray, U: np.ndarray, eq: Equilibrium, hard: bool) -> np.ndarray:
         """Primal guess from an input plan U (Np, 2): the model's rollout from x0 fills the states/outputs."""
         U = np.clip(np.asarray(U, dtype=float), 0.0, self.m.u_max).copy()
         if self.lifted:
             U[self.Np - self.m.N:] = eq.u  # the fixed terminal inputs
+        if self.lifted and self.fast_outputs is not None:
+            Y = self.fast_outputs(x0, U)
+            w = np.zeros(self.V.n)
+            self.V.put(w, "U", U.T)
+            self.V.put(w, "Y", Y[None, :])
+            if not hard:  # output entries of x_Np: y_{Np-N+1} .. y_Np
+                d = Y[self.Np - self.m.N:] - eq.x[self.soft]
+                self.V.put(w, "sp", np.maximum(d, 0.0))
+                self.V.put(w, "sm", np.maximum(-d, 0.0))
+            return w
         X = np.array(self.rollout(x0, U.T))  # (nx, Np): x_1 .. x_Np
         w = np.zeros(self.V.n)
         self.V.put(w, "U", U.T)

@@ -43,7 +43,7 @@ def toward_target(ocp: OCP, m: PredictionModel, x: np.ndarray, eq: Equilibrium) 
     # full power toward the target, within the model's input bounds (an absent cooler stays at 0)
     U = np.tile(np.minimum(FULL_HEAT if up else FULL_COOL, m.u_max), (Np, 1))
     # y_1 .. y_Np of the model under full power
-    y = np.array(ocp.outputs(ocp.rollout(x, U.T))).ravel()
+    y = ocp.predict_outputs(x, U)
     reached = np.flatnonzero((y - eq.y) >= 0) if up else np.flatnonzero((y - eq.y) <= 0)
     k = int(reached[0]) + 1 if reached.size else Np  # u_0 .. u_{k-1} at full power bring y_k to the target
     U[k:] = eq.u

@@ -1,0 +1,298 @@
+r"""A compiled interior-point solver for the lifted NNARX problem of eq. (16): ``MPC(solver="compiled")``.
+
+IPOPT solves the lifted NNARX problem (:mod:`tcu_lib.control.ocp`) in 5-10 iterations from the warm start,
+but each call spends about a millisecond before its first iteration (problem set-up, MUMPS's symbolic
+analysis) and another per iteration on a sparse factorisation of a 150-row KKT system. The problem itself is
+small: 44 free inputs, 30 predicted outputs that follow from them, 8 terminal rows. This module solves the
+same problem with a primal-dual interior-point method written for its structure, in C
+(``csrc/nnarx_ip.c``), compiled once with the system's C compiler and cached on disk.
+
+Method (the same KKT point as IPOPT's; the tests compare both from several states):
+
+* **Outputs eliminated.** Each iterate simulates :math:`\bar y_{i+1} = \eta(\bar x_i, \bar u_i)` (eq. 6)
+  from the inputs, so the dynamics rows always hold and only the terminal rows
+  :math:`\bar y_{N_p-N+j} - y^{eq}_j = s^+_j - s^-_j` remain as constraints.
+* **Exact Newton step.** The Hessian of the Lagrangian is condensed onto the free inputs with the forward
+  sensitivities :math:`S = \partial \bar y / \partial \bar u` and the adjoints :math:`\mu_i` of the dynamics
+  rows (the lifted Newton method):
+
+  .. math::  W = \sum_i \mu_i \, Z_i^\top \nabla^2 \eta(z_i) Z_i + 2 w \sum_{k} S_k^\top S_k, \qquad
+             \nabla^2 \eta(z) = y_s A^\top \mathrm{diag}(U_0 \odot \tanh''(A z + c)) A
+
+  with :math:`Z_i = \partial z_i / \partial \bar u` (eqs. 7, 9-10). The slacks are eliminated from the
+  barrier KKT system, which leaves one dense positive definite system in the free inputs (a Cholesky
+  factorisation; a multiple of the identity is added when it is not positive definite, as IPOPT corrects
+  the inertia).
+  Near a solution both slacks of a terminal row go to zero and the eliminated system would carry a huge
+  :math:`J^\top D^{-1} J`; it is solved instead in an equivalent form with a bounded
+  :math:`G = \min(D^{-1}, 10^6)` and two steps of iterative refinement on the unmodified system.
+* **IPOPT's rules elsewhere**, so that both stop at the same point: the gradient-based scaling of the
+  objective (by :math:`\min(1, 100 / \|\nabla f(x_0)\|_\infty)`, 0.01 for :math:`\rho = 10^4`), the
+  monotone barrier update (:math:`\kappa_\mu = 0.2`, :math:`\theta_\mu = 1.5`,
+  :math:`\kappa_\epsilon = 10`), fraction to the boundary :math:`\tau = \max(0.99, 1 - \mu)`, the
+  bound-multiplier safeguard :math:`\kappa_\Sigma = 10^{10}`, the inertia correction's schedule, and the
+  scaled optimality error for termination (Waechter & Biegler 2006, eq. 5) with the MPC's ``tol``.
+  Globalisation by backtracking on the l1 merit function with one second-order correction of the full
+  step, instead of IPOPT's filter; no restoration phase.
+
+A solve that does not converge (iteration limit, line search, a non-finite model output) is reported as a
+failure; :class:`~tcu_lib.control.mpc.MPC` then solves the same problem with IPOPT, so the fallback policy
+of the controller is unchanged.
+
+Build: ``gcc -O2 -fPIC -shared -ffp-contract=off`` (no fused multiply-adds, so the results do not depend on
+the CPU's instruction set), into ``build/cache/`` under a name made of the source's hash; written to a
+temporary file and renamed, so concurrent test workers never load a half-written library.
+"""
+
+from __future__ import annotations
+
+import ctypes
+import hashlib
+import os
+import platform
+import shutil
+import subprocess
+import tempfile
+import time
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from ..paths import BUILD
+from .ocp import OCP
+
+SOURCE = Path(__file__).with_name("csrc") / "nnarx_ip.c"
+#: Compiler flags: optimised, position independent, no contraction into FMA (CPU-independent results).
+CFLAGS = ("-O3", "-fPIC", "-shared", "-ffp-contract=off", "-std=c99")
+#: Folder of the compiled library (git-ignored; ``$TCU_CACHE_DIR`` overrides).
+CACHE = BUILD / "cache"
+#: Status of the C solver -> the MPC's status string (IPOPT's names where the meaning is the same).
+STATUS = {0: "Solve_Succeeded", 1: "Maximum_Iterations_Exceeded", 2: "Invalid_Number_Detected",
+          3: "ip_line_search_failed", 4: "ip_factorization_failed"}
+#: Iteration limit of one compiled solve (a warm solve takes 1-10, a cold one 15-40).
+MAX_ITER = 200
+
+_lib: Any = None
+
+
+def compiler() -> str:
+    """Path of the C compiler (``$CC`` or gcc); a clear error when there is none."""
+    cc = os.environ.get("CC", "gcc")
+    path = shutil.which(cc)
+    if path is None:
+        raise RuntimeError(f"MPC(solver='compiled') needs a C compiler: {cc!r} was not found on PATH "
+                           f"(install gcc, or set CC); solver='ipopt' needs none")
+    return path
+
+
+def library_path() -> Path:
+    """Where the compiled solver lives: ``<cache>/nnarx_ip-<hash of source, flags, machine>.so``."""
+    cache = Path(os.environ.get("TCU_CACHE_DIR", "") or CACHE)
+    key = hashlib.sha256(SOURCE.read_bytes() + " ".join(CFLAGS).encode() + platform.machine().encode())
+    return cache / f"nnarx_ip-{key.hexdigest()[:16]}.so"
+
+
+def build(force: bool = False) -> Path:
+    """Compile ``csrc/nnarx_ip.c`` into the cache unless it is there already; returns the library's path."""
+    target = library_path()
+    if target.exists() and not force:
+        return target
+    target.parent.mkdir(parents=True, exist_ok=True)
+    fd, tmp = tempfile.mkstemp(dir=target.parent, prefix=".nnarx_ip-", suffix=".so.tmp")
+    os.close(fd)
+    try:
+        cmd = [compiler(), *CFLAGS, "-o", tmp, str(SOURCE), "-lm"]
+        res = subprocess.run(cmd, capture_output=True, text=True, check=False)
+        if res.returncode != 0:
+            raise RuntimeError(f"building {SOURCE.name} failed ({' '.join(cmd)}):\n{res.stderr}")
+        os.replace(tmp, target)
+    finally:
+        if os.path.exists(tmp):
+            os.unlink(tmp)
+    return target
+
+
+def load() -> Any:
+    """The compiled library (built on first use), with the argument types of its functions."""
+    global _lib
+    if _lib is None:
+        lib = ctypes.CDLL(str(build()))
+        i, d, p = ctypes.c_int, ctypes.c_double, ctypes.c_void_p
+        lib.nip_create.restype = p
+        lib.nip_create.argtypes = [i, i, i, p, p, p, d, d, d, d]
+        lib.nip_free.restype = None
+        lib.nip_free.argtypes = [p]
+        lib.nip_solve.restype = i
+        lib.nip_solve.argtypes = [p, p]
+        lib.nip_simulate.restype = i
+        lib.nip_simulate.argtypes = [p, p, p, p]
+        lib.nip_derivatives.restype = i
+        lib.nip_derivatives.argtypes = [p, p, d, d, p, p, p, p, i, p, p, p]
+        _lib = lib
+    return _lib
+
+
+class Layout:
+    """Offsets of the one buffer :func:`nip_solve` reads and writes (the order of ``csrc/nnarx_ip.c``)."""
+
+    def __init__(self, N: int, Np: int):
+        sizes = [("x0", 3 * N), ("scalars", 4), ("yeq", N), ("ulb", 2 * Np), ("uub", 2 * Np), ("U", 2 * Np),
+                 ("sp", N), ("sm", N), ("lamx", 2 * Np + 2 * N), ("nu", N), ("Y", Np), ("lamdyn", Np),
+                 ("opts", 6), ("info", 7)]
+        self.slices: dict[str, slice] = {}
+        n = 0
+        for name, size in sizes:
+            self.slices[name] = slice(n, n + size)
+            n += size
+        self.n = n
+
+
+class CompiledSolver:
+    r"""The lifted NNARX problem of ``ocp`` on the compiled interior-point solver, called like CasADi's
+    ``nlpsol`` of ``ocp.nlp``: ``solver(x0=, p=, lbx=, ubx=, lbg=, ubg=[, lam_x0=, lam_g0=])`` returns a dict
+    with ``x``, ``f``, ``lam_x``, ``lam_g`` and, so that the MPC need not evaluate the plan again, ``y``
+    (:math:`\bar y_0..\bar y_{N_p}`), ``x_N``, ``stage`` and ``penalty`` (:attr:`OCP.evaluate`'s outputs);
+    :meth:`stats` gives ``return_status``, ``iter_count``, ``success`` and ``t_wall_total``.
+
+    Parameters
+    ----------
+    ocp : OCP
+        A lifted NNARX problem (``formulation="lifted"``).
+    tol : float
+        Tolerance of the scaled optimality error (IPOPT's ``tol``).
+    warm : bool
+        Start from the given multipliers near the end of the central path (barrier parameter ``mu_warm``
+        and bound pushes of 1e-9, as the MPC's warm IPOPT), else IPOPT's cold start (mu 0.1, pushes 1e-2).
+    max_iter : int
+    mu_warm : float
+        Initial barrier parameter of a warm solve.
+    verbose : bool
+        Print one line per iteration to stderr (barrier parameter, infeasibilities, step sizes).
+    """
+
+    def __init__(self, ocp: OCP, tol: float = 1e-8, warm: bool = False, max_iter: int = MAX_ITER,
+                 mu_warm: float = 1e-9, verbose: bool = False):
+        if not ocp.lifted:
+            raise ValueError("CompiledSolver: only the lifted NNARX problem (MPC(model=NNARX, formulation="
+                             f"'lifted')) has a compiled solver, got {ocp.m.kind} / {ocp.formulation!r}")
+        if not (isinstance(max_iter, int) and max_iter >= 1):
+            raise ValueError(f"CompiledSolver: max_iter must be an integer >= 1, got {max_iter!r}")
+        self.ocp, self.warm = ocp, bool(warm)
+        m = ocp.m
+        wts = m.weights()
+        # eta(z) = yb + ys (U0 tanh(A z + c) + b0), z in plant units (the scaling folded in, eq. 10)
+        A = np.ascontiguousarray(np.hstack([wts.U1 / wts.x_scale, wts.W1 / wts.u_scale]), dtype=float)
+        c = np.ascontiguousarray(wts.b1 - wts.U1 @ (wts.x_bias / wts.x_scale)
+                                 - wts.W1 @ (wts.u_bias / wts.u_scale), dtype=float)
+        U0 = np.ascontiguousarray(wts.U0, dtype=float)
+        self._lib = load()
+        self._handle = self._lib.nip_create(m.N, ocp.Np, A.shape[0], A.ctypes.data, c.ctypes.data,
+                                            U0.ctypes.data, float(wts.b0), float(wts.y_scale),
+                                            float(wts.y_bias), float(ocp.lam))
+        if not self._handle:
+            raise MemoryError("CompiledSolver: nip_create returned NULL")
+        self.layout = Layout(m.N, ocp.Np)
+        self._buf = np.zeros(self.layout.n)
+        self._v = {name: self._buf[sl] for name, sl in self.layout.slices.items()}  # views into the buffer
+        self._v["opts"][:] = [tol, float(max_iter), mu_warm if warm else 0.1, 1e-9 if warm else 1e-2,
+                              1.0 if warm else 0.0, 1.0 if verbose else 0.0]
+        self.opts = self._v["opts"]
+        self._ptr = self._buf.ctypes.data
+        self._sim = (np.zeros(3 * m.N), np.zeros(2 * ocp.Np), np.zeros(ocp.Np))
+        V, G = ocp.V, ocp.G
+        self._su, self._ssp, self._ssm = V.slices["U"], V.slices["sp"], V.slices["sm"]
+        self._sy, self._sdyn, self._sterm = V.slices["Y"], G.slices["dyn"], G.slices["term"]
+        self._stats: dict = {}
+
+    def __del__(self):
+        handle, lib = getattr(self, "_handle", None), getattr(self, "_lib", None)
+        if handle and lib is not None:
+            lib.nip_free(handle)
+            self._handle = None
+
+    def outputs(self, x: np.ndarray, U: np.ndarray) -> np.ndarray:
+        r""":math:`\bar y_1..\bar y_{N_p}` of the model from state ``x`` (eq. 7) under the plan ``U``
+        (Np, 2): :attr:`OCP.rollout` and :attr:`OCP.outputs` in one compiled call (NaN if not finite)."""
+        xb, ub, yb = self._sim
+        xb[:] = x
+        ub[:] = np.asarray(U, dtype=float).ravel()
+        if self._lib.nip_simulate(self._handle, xb.ctypes.data, ub.ctypes.data, yb.ctypes.data):
+            return np.full(self.ocp.Np, np.nan)
+        return yb.copy()
+
+    def derivatives(self, x: np.ndarray, r: float, U: np.ndarray, nu: np.ndarray, lbu: np.ndarray,
+                    ubu: np.ndarray, cost_weight: float = 1.0) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        r"""What the C solver's Newton step is built from, at the plan ``U`` (Np, 2) with terminal multipliers
+        ``nu`` (N) and input bounds ``lbu``, ``ubu`` (Np, 2): the outputs :math:`\bar y_1..\bar y_{N_p}`, the
+        gradient of the objective of eq. (16a) and the condensed Hessian of :math:`f + \nu^\top c` in the
+        free inputs (those with ``lbu < ubu``, in the order of ``U.ravel()``). For checking against an
+        independent route (``tests/test_compiled.py``)."""
+        Np = self.ocp.Np
+        arrs = [np.ascontiguousarray(a, dtype=float).ravel() for a in (x, lbu, ubu, U, nu)]
+        nv = int(np.sum(arrs[2] > arrs[1]))
+        Y, W, g = np.zeros(Np), np.zeros(nv * nv), np.zeros(nv)
+        n = self._lib.nip_derivatives(self._handle, arrs[0].ctypes.data, float(r), float(cost_weight),
+                                      arrs[1].ctypes.data, arrs[2].ctypes.data, arrs[3].ctypes.data,
+                                      arrs[4].ctypes.data, 1, Y.ctypes.data, W.ctypes.data, g.ctypes.data)
+        if n < 0:
+            raise ValueError("CompiledSolver.derivatives: the model's outputs are not finite along the plan")
+        return Y, g, W.reshape(nv, nv)
+
+    def __call__(self, *, x0, p, lbx, ubx, lbg=0.0, ubg=0.0, lam_x0=None, lam_g0=None) -> dict:
+        t0 = time.perf_counter()
+        ocp, v = self.ocp, self._v
+        Np, N, nx = ocp.Np, ocp.m.N, ocp.m.nx
+        w0, p = np.asarray(x0, dtype=float).ravel(), np.asarray(p, dtype=float).ravel()
+        lbx, ubx = np.asarray(lbx, dtype=float).ravel(), np.asarray(ubx, dtype=float).ravel()
+        su, ssp, ssm = self._su, self._ssp, self._ssm
+        v["x0"][:] = p[:nx]
+        r, rho, wc = float(p[nx]), float(p[2 * nx + 1]), float(p[2 * nx + 2])
+        soft = bool(np.all(ubx[ssp] > 0.0))
+        # IPOPT's gradient-based scaling of the objective at the initial point (nlp_scaling_max_gradient
+        # 100; fixed variables left out): the solver runs on sigma * f, whose multipliers are sigma times
+        # the problem's, with the same tolerance and barrier parameters as IPOPT's scaled problem
+        Y0 = w0[self._sy]
+        free_u = ubx[su] > lbx[su]
+        grad = max(rho if soft else 0.0, wc * ocp.lam if free_u.any() else 0.0,
+                   float(np.max(2.0 * wc * np.abs(Y0[:Np - 1] - r), initial=0.0)))
+        sigma = min(1.0, 100.0 / grad) if grad > 0.0 else 1.0
+        v["scalars"][:] = (r, sigma * rho, sigma * wc, 1.0 if soft else 0.0)
+        v["yeq"][:] = p[nx + 1:2 * nx + 1][ocp.soft]
+        v["ulb"][:], v["uub"][:], v["U"][:] = lbx[su], ubx[su], w0[su]
+        v["sp"][:], v["sm"][:] = w0[ssp], w0[ssm]
+        if lam_x0 is not None and lam_g0 is not None:
+            lx, lg = np.asarray(lam_x0, dtype=float).ravel(), np.asarray(lam_g0, dtype=float).ravel()
+            lamx = v["lamx"]
+            lamx[:2 * Np], lamx[2 * Np:2 * Np + N], lamx[2 * Np + N:] = lx[su], lx[ssp], lx[ssm]
+            lamx *= sigma
+            v["nu"][:] = sigma * lg[self._sterm]
+        else:
+            v["lamx"][:] = 0.0
+            v["nu"][:] = 0.0
+        code = self._lib.nip_solve(self._handle, self._ptr)
+        U, Y, sp, sm, lamx, info = v["U"], v["Y"], v["sp"], v["sm"], v["lamx"], v["info"]
+        w = np.zeros(ocp.V.n)
+        w[su], w[self._sy], w[ssp], w[ssm] = U, Y, sp, sm
+        lam_x = np.zeros(ocp.V.n)
+        lam_x[su], lam_x[ssp], lam_x[ssm] = lamx[:2 * Np], lamx[2 * Np:2 * Np + N], lamx[2 * Np + N:]
+        lam_x /= sigma
+        lam_g = np.zeros(ocp.G.n)
+        lam_g[self._sdyn], lam_g[self._sterm] = v["lamdyn"] / sigma, v["nu"] / sigma
+        # the plan's outputs, terminal state and cost parts (OCP.evaluate), from the simulated outputs
+        y = np.concatenate([[p[nx - 3]], Y])
+        Um = U.reshape(Np, 2)
+        stage = float(np.sum((y[:Np] - r) ** 2) + ocp.lam * np.sum(Um))
+        x_N = np.column_stack([Y[Np - N:], Um[Np - N:]]).ravel()
+        status = STATUS.get(int(code), "unknown")
+        self._stats = {"return_status": status, "success": code == 0, "iter_count": int(info[1]),
+                       "mu": float(info[2]), "dual_inf": float(info[3]), "primal_inf": float(info[4]),
+                       "inertia_corrections": int(info[5]), "second_order_corrections": int(info[6]),
+                       "obj_scale": sigma,
+                       "t_wall_total": time.perf_counter() - t0}
+        return {"x": w, "f": float(info[0]) / sigma, "lam_x": lam_x, "lam_g": lam_g, "y": y, "x_N": x_N,
+                "stage": stage, "penalty": float(rho * (np.sum(sp) + np.sum(sm)))}
+
+    def stats(self) -> dict:
+        """Statistics of the last call (IPOPT's keys where they exist)."""
+        return dict(self._stats)

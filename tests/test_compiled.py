@@ -1,0 +1,229 @@
+"""The compiled interior-point solver of the lifted NNARX problem (tcu_lib.control.compiled).
+
+Reference routes: CasADi's automatic derivatives of the same problem written as single shooting (for the
+condensed gradient and Hessian the C code builds by hand), and IPOPT at tol 1e-10 on the lifted NLP (for the
+solutions). The model is the study's committed NNARX (models/nnarx.json), a real trained network.
+"""
+
+from __future__ import annotations
+
+import casadi as ca
+import numpy as np
+import pytest
+
+from tcu_lib import paths
+from tcu_lib.control import MPC, compiled, largest_feasible_step
+from tcu_lib.control.compiled import CompiledSolver
+from tcu_lib.control.ocp import OCP
+from tcu_lib.loop.references import BENCHMARK_STEPS
+from tcu_lib.loop.simulate import run_closed_loop
+from tcu_lib.models.linear import LinearModel
+from tcu_lib.models.nnarx import NNARX
+from tcu_lib.plant import TCUPlant
+
+pytestmark = pytest.mark.xdist_group("compiled")
+NP = 30
+
+
+@pytest.fixture(scope="module")
+def nn() -> NNARX:
+    return NNARX.load(paths.MODELS / "nnarx.json")
+
+
+@pytest.fixture(scope="module")
+def pair(nn):
+    """(IPOPT at tol 1e-10, compiled at the same tol) on the same model."""
+    return MPC(nn, tol=1e-10), MPC(nn, tol=1e-10, solver="compiled")
+
+
+def _cases(nn, n: int, seed: int = 0):
+    """(state, reference): steady states of the model between 35 and 70 degC, steps of up to +-12 K (some
+    feasible, some beyond what the heater or cooler covers in 30 steps: relaxed terminal constraint)."""
+    rng = np.random.default_rng(seed)
+    mpc = MPC(nn)
+    for _ in range(n):
+        eq = mpc.equilibrium(float(rng.uniform(35.0, 70.0)))
+        yield eq.x, float(np.clip(eq.y + rng.uniform(-12.0, 12.0), 32.0, 75.0))
+
+
+def test_condensed_derivatives_equal_casadi_single_shooting(nn, pair):
+    """Outputs, gradient and condensed Hessian of f + nu' c equal CasADi's AD of the single-shooting form
+    (an independent route: the model's own CasADi f, no lifting) to 1e-9 relative to the largest entry (both
+    exact; they differ by the order of float64 sums). Random inputs inside the bounds, random multipliers
+    of +-100, heater-only bounds on a third of the inputs."""
+    mpc = pair[1]
+    m, ocp = mpc.m, mpc.ocp
+    rng = np.random.default_rng(3)
+    eq = mpc.equilibrium(50.0)
+    for trial in range(3):
+        x0 = np.tile([rng.uniform(40, 60), rng.uniform(0, 1), 0.0], m.N)
+        lb, ub = np.zeros((NP, 2)), np.ones((NP, 2))
+        lb[NP - m.N:] = ub[NP - m.N:] = eq.u  # the fixed terminal inputs of the lifted problem
+        if trial == 2:
+            ub[:, 1] = 0.0  # an absent cooler: fixed at 0
+        U = np.where(ub > lb, rng.uniform(0.05, 0.95, (NP, 2)), lb)
+        nu, r, wc = rng.standard_normal(m.N) * 100.0, 52.0, rng.uniform(0.5, 2.0)
+        Y, g, W = mpc._solver_cold.derivatives(x0, r, U, nu, lb, ub, cost_weight=wc)
+        free = np.flatnonzero((ub > lb).ravel())
+        v = ca.SX.sym("v", free.size)
+        flat = [v[int(np.searchsorted(free, k))] if k in free else ca.SX(U.ravel()[k]) for k in range(2 * NP)]
+        Um = ca.reshape(ca.vertcat(*flat), 2, NP)
+        xs = [ca.SX(x0)]
+        for i in range(NP):
+            xs.append(m.f(xs[-1], Um[:, i]))
+        ys = [m.g(xi) for xi in xs]
+        f = sum(wc * ((ys[i] - r) ** 2 + 50.0 * (Um[0, i] + Um[1, i])) for i in range(NP))
+        c = ca.vertcat(*[xs[-1][j] for j in ocp.soft])
+        L = f + ca.dot(nu, c)
+        ref = ca.Function("ref", [v], [ca.vertcat(*ys[1:]), ca.gradient(f, v), ca.hessian(L, v)[0]])
+        Y_ref, g_ref, W_ref = (np.array(a) for a in ref(U.ravel()[free]))
+        np.testing.assert_allclose(Y, Y_ref.ravel(), atol=1e-11 * np.abs(Y_ref).max())
+        np.testing.assert_allclose(g, g_ref.ravel(), atol=1e-9 * np.abs(g_ref).max())
+        np.testing.assert_allclose(W, W_ref, atol=1e-9 * np.abs(W_ref).max())
+        assert W.shape == (free.size, free.size)
+
+
+@pytest.mark.parametrize("terminal", ["soft", "hard"])
+def test_compiled_reaches_ipopts_optimum(nn, pair, terminal):
+    """From 12 states and references, both solvers started from the same cold guess reach the same optimum:
+    objective within 1e-7 relative, the first input within 1e-4, the same terminal verdict. Measured:
+    objectives within 2e-9 relative; the compiled solver's is the lower one where they differ (IPOPT stops
+    on its scaled tolerance a little earlier). A hard case that is infeasible fails in both."""
+    ipopt, comp = pair
+    agreed = 0
+    for x, r in _cases(nn, 12):
+        ref = ipopt.solve(x, r, initial="cold", terminal=terminal)
+        sol = comp.solve(x, r, initial="cold", terminal=terminal)
+        if not ref.success:
+            assert terminal == "hard" and not sol.success
+            continue
+        assert sol.success and sol.starts == ("cold",)  # the compiled solve itself, no IPOPT fallback
+        assert sol.nlp_objective == pytest.approx(ref.nlp_objective, rel=1e-7)
+        np.testing.assert_allclose(sol.u0, ref.u0, atol=1e-4)
+        assert sol.terminal_relaxed == ref.terminal_relaxed
+        assert np.all(sol.u_plan >= 0.0) and np.all(sol.u_plan <= 1.0)
+        np.testing.assert_allclose(sol.y_plan, ref.y_plan, atol=1e-3)
+        agreed += 1
+    assert agreed >= 6
+
+
+def test_largest_feasible_step_is_the_same(nn, pair):
+    """The feasibility problem (cost weight 0, rho = 1: no objective scaling) gives the same largest
+    steps by bisection as IPOPT, within the bisection's 0.05 K."""
+    ipopt, comp = pair
+    for T, d in ((45.0, 1), (60.0, -1)):
+        a = largest_feasible_step(ipopt, T, d, tol=0.05).step
+        b = largest_feasible_step(comp, T, d, tol=0.05).step
+        assert abs(a - b) <= 0.05 + 1e-9
+
+
+def test_heater_only_model_keeps_the_cooler_at_zero(nn):
+    """An NNARX without cooling input (u_cool absent): the compiled solver keeps it at its bound and agrees
+    with IPOPT."""
+    heat_only = NNARX.load(paths.MODELS / "nnarx.json")
+    heat_only.absent_inputs = (heat_only.input_names[1],)
+    ipopt, comp = MPC(heat_only, tol=1e-10), MPC(heat_only, tol=1e-10, solver="compiled")
+    for x, r in list(_cases(nn, 4, seed=5)):
+        ref, sol = ipopt.solve(x, r, initial="cold"), comp.solve(x, r, initial="cold")
+        assert ref.success and sol.success
+        # free inputs: the absent cooler's bounds are [0, 0]; the last N: u_eq (the equilibrium's, ~1e-15)
+        assert np.all(sol.u_plan[:NP - heat_only.N, 1] == 0.0)
+        assert np.all(sol.u_plan[NP - heat_only.N:, 1] == comp.equilibrium(r).u[1])
+        assert sol.nlp_objective == pytest.approx(ref.nlp_objective, rel=1e-7)
+
+
+def test_closed_loop_matches_ipopt_and_stays_compiled(nn):
+    """600 s of the benchmark's closed loop (two reference changes, the multi-start and the dual warm start
+    in the path): the same closed-loop costs as IPOPT to 0.1 % (the issue's bar; measured 1e-5) and inputs
+    within 1e-3 of IPOPT's at every second (measured 1e-5: the solvers stop at slightly different points
+    and the modulator never flips a pulse here); no solve needed the IPOPT fallback."""
+    logs = {}
+    for solver in ("ipopt", "compiled"):
+        mpc = MPC(nn, solver=solver)
+        starts: list[str] = []
+        step = mpc.step
+
+        def recording_step(x, r, _step=step, _mpc=mpc, _starts=starts):
+            u = _step(x, r)
+            if _mpc.last is not None:
+                _starts.extend(_mpc.last.starts)
+            return u
+
+        mpc.step = recording_step  # type: ignore[method-assign]
+        logs[solver] = run_closed_loop(TCUPlant(seed=1, T0=40.0), mpc, BENCHMARK_STEPS, 600)
+        if solver == "compiled":
+            assert starts and not any(s.endswith("/ipopt") for s in starts)
+    a, b = logs["compiled"], logs["ipopt"]
+    assert (a.fallback == 0).all()
+    late_a, late_b = a[a.t >= 300], b[b.t >= 300]
+    for col in ("u_heat", "u_cool"):
+        np.testing.assert_allclose(a[col], b[col], atol=1e-3)
+    track = [((d.T_feed - d.r) ** 2).mean() for d in (late_a, late_b)]
+    energy = [(50.0 * (d.u_heat + d.u_cool)).mean() for d in (late_a, late_b)]
+    assert track[0] == pytest.approx(track[1], rel=1e-3)
+    assert energy[0] == pytest.approx(energy[1], rel=1e-3)
+
+
+def test_a_failed_compiled_solve_is_repeated_with_ipopt(nn, monkeypatch):
+    """When the compiled solver stops without converging (here: an iteration limit of 1), the MPC solves the
+    same problem with IPOPT from the same guess; the solution is IPOPT's and says so in its starts."""
+    mpc = MPC(nn, solver="compiled")
+    mpc._solver_cold.opts[1] = 1.0
+    x, r = next(_cases(nn, 1, seed=2))
+    sol = mpc.solve(x, r, initial="cold")
+    assert mpc._solver_cold.stats()["return_status"] == "Maximum_Iterations_Exceeded"
+    assert sol.success and sol.starts == ("cold", "cold/ipopt")
+    ref = MPC(nn).solve(x, r, initial="cold")
+    assert sol.nlp_objective == pytest.approx(ref.nlp_objective, rel=1e-6)
+
+
+def test_same_input_same_bytes(nn, pair):
+    """Two solves of one problem give identical bytes (no state carried between calls)."""
+    comp = pair[1]
+    x, r = next(_cases(nn, 1, seed=4))
+    a = comp.solve(x, r, initial="cold")
+    comp.solve(*next(_cases(nn, 1, seed=6)), initial="cold")
+    b = comp.solve(x, r, initial="cold")
+    assert a.u_plan.tobytes() == b.u_plan.tobytes() and a.w.tobytes() == b.w.tobytes()
+
+
+def test_nonfinite_state_is_refused_before_the_solver(pair):
+    comp = pair[1]
+    x = comp.equilibrium(50.0).x.copy()
+    x[-3] = np.nan
+    assert comp.solve(x, 50.0).status == "nonfinite_state"
+
+
+def test_build_is_cached_and_atomic(tmp_path, monkeypatch):
+    """The library is built once into the cache folder ($TCU_CACHE_DIR), under a name from the source's
+    hash; a rebuild replaces it by rename and leaves no temporary file."""
+    monkeypatch.setenv("TCU_CACHE_DIR", str(tmp_path))
+    path = compiled.build()
+    assert path.parent == tmp_path and path.name.startswith("nnarx_ip-") and path.exists()
+    mtime = path.stat().st_mtime_ns
+    assert compiled.build() == path and path.stat().st_mtime_ns == mtime  # cached: not rebuilt
+    compiled.build(force=True)
+    assert sorted(p.name for p in tmp_path.iterdir()) == [path.name]
+
+
+def test_errors_name_the_parameter(nn, tmp_path, monkeypatch):
+    lin = LinearModel(a=0.4, b_h=0.7, b_c=-2.0, Q=np.diag([1e-3, 1e-3]), R=0.01)
+    with pytest.raises(ValueError, match=r"MPC: solver must be one of \('ipopt', 'compiled'\), got 'fast'"):
+        MPC(nn, solver="fast")
+    with pytest.raises(ValueError, match="solver='compiled' solves the lifted NNARX problem only.*linear"):
+        MPC(lin, solver="compiled")
+    with pytest.raises(ValueError, match="lifted NNARX problem only.*'multiple_shooting'"):
+        MPC(nn, formulation="multiple_shooting", solver="compiled")
+    ocp = OCP(MPC(nn).m, NP, 50.0, "multiple_shooting")
+    with pytest.raises(ValueError, match="CompiledSolver: only the lifted NNARX problem"):
+        CompiledSolver(ocp)
+    with pytest.raises(ValueError, match="CompiledSolver: max_iter must be an integer >= 1, got 0"):
+        CompiledSolver(MPC(nn).ocp, max_iter=0)
+    comp = MPC(nn, solver="compiled")._solver_cold
+    bad = np.tile([np.inf, 0.0, 0.0], 8)
+    with pytest.raises(ValueError, match="outputs are not finite along the plan"):
+        comp.derivatives(bad, 50.0, np.zeros((NP, 2)), np.zeros(8), np.zeros((NP, 2)), np.ones((NP, 2)))
+    monkeypatch.setenv("TCU_CACHE_DIR", str(tmp_path))
+    monkeypatch.setenv("CC", "no-such-compiler-here")
+    with pytest.raises(RuntimeError, match="needs a C compiler: 'no-such-compiler-here' was not found"):
+        compiled.build(force=True)
