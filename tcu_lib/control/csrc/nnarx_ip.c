@@ -40,6 +40,9 @@ typedef struct {
     double *mu;                 /* adjoints of the dynamics rows */
     double *dv, *dsp, *dsm, *dnu, *dzl, *dzu, *dzp, *dzm;
     double *zl, *zu, *zp, *zm, *nu, *grad, *yT, *r1, *cv, *dk;
+    /* scratch of simulate (z) and of one Newton step */
+    double *z, *w_cval, *w_D, *w_G, *w_e, *w_b2, *w_r2, *w_cnu, *w_ctrial, *w_spc, *w_smc, *w_T;
+    int *w_piv;
 } Prob;
 
 static void *xcalloc(size_t n, size_t s) { return calloc(n ? n : 1, s); }
@@ -95,6 +98,13 @@ void *nip_create(int N, int Np, int nh, const double *A, const double *c, const 
     P->r1 = (double *)xcalloc(nu, sizeof(double));
     P->cv = (double *)xcalloc(nu, sizeof(double));
     P->dk = (double *)xcalloc(nu, sizeof(double));
+    P->z = (double *)xcalloc(nz, sizeof(double));
+    double **work[] = {&P->w_cval, &P->w_D, &P->w_G, &P->w_e, &P->w_b2, &P->w_r2, &P->w_cnu, &P->w_ctrial,
+                       &P->w_spc, &P->w_smc};
+    for (size_t k = 0; k < sizeof(work) / sizeof(work[0]); k++)
+        *work[k] = (double *)xcalloc(N, sizeof(double));
+    P->w_T = (double *)xcalloc((size_t)N * N, sizeof(double));
+    P->w_piv = (int *)xcalloc(N, sizeof(int));
     return P;
 }
 
@@ -104,9 +114,11 @@ void nip_free(void *p) {
     double **arrs[] = {&P->A, &P->c, &P->U0, &P->seq_y, &P->seq_u, &P->h, &P->gz, &P->S, &P->M, &P->Mc, &P->W,
                        &P->L, &P->J, &P->rhs, &P->tmp, &P->Ut, &P->spt, &P->smt, &P->Yt, &P->mu, &P->dv,
                        &P->dzl, &P->dzu, &P->zl, &P->zu, &P->grad, &P->dsp, &P->dsm, &P->dnu, &P->dzp,
-                       &P->dzm, &P->zp, &P->zm, &P->nu, &P->yT, &P->r1, &P->cv, &P->dk};
+                       &P->dzm, &P->zp, &P->zm, &P->nu, &P->yT, &P->r1, &P->cv, &P->dk, &P->z, &P->w_cval,
+                       &P->w_D, &P->w_G,
+                       &P->w_e, &P->w_b2, &P->w_r2, &P->w_cnu, &P->w_ctrial, &P->w_spc, &P->w_smc, &P->w_T};
     for (size_t k = 0; k < sizeof(arrs) / sizeof(arrs[0]); k++) free(*arrs[k]);
-    free(P->col); free(P->cmax); free(P->vk);
+    free(P->col); free(P->cmax); free(P->vk); free(P->w_piv);
     free(P);
 }
 
@@ -114,7 +126,7 @@ void nip_free(void *p) {
  * stores tanh(a_i) in h and d eta / d z_i in gz when `derivs`. Returns 0, or 1 on a non-finite output. */
 static int simulate(Prob *P, const double *x0, const double *U, double *Y, int derivs) {
     int N = P->N, Np = P->Np, nh = P->nh, nz = P->nz;
-    double z[256];
+    double *z = P->z;
     for (int m = 0; m < N; m++) {
         P->seq_y[m] = x0[3 * m];
         P->seq_u[2 * m] = x0[3 * m + 1];
@@ -460,8 +472,9 @@ static int solve(void *prob, const double *x0, double r, const double *yeq, doub
     int max_iter = (int)opts[1], warm = (int)opts[4];
     const double kappa_eps = 10.0, kappa_mu = 0.2, theta_mu = 1.5, kappa_sigma = 1e10, smax = 100.0;
     double *zl = P->zl, *zu = P->zu, *zp = P->zp, *zm = P->zm, *nu = P->nu;
-    double cval[64];
-    if (N > 64 || 3 * N + 2 > 256) return NIP_NONFINITE;
+    double *cval = P->w_cval, *D = P->w_D, *G = P->w_G, *e = P->w_e, *b2 = P->w_b2, *r2 = P->w_r2;
+    double *cnu = P->w_cnu, *ctrial = P->w_ctrial, *spc = P->w_spc, *smc = P->w_smc, *T = P->w_T;
+    int *piv = P->w_piv;
 
     /* free inputs, the stage-wise column bound, fixed inputs at their bound */
     int nv = 0;
@@ -573,7 +586,6 @@ static int solve(void *prob, const double *x0, double r, const double *yeq, doub
         adjoints(P, r, wc, Y, nu);
         hessian(P, wc);
         const double GAMMA = 1e6;
-        double D[64], G[64], e[64];
         for (int j = 0; j < N; j++) {
             if (P->ns) {
                 double Sp = zp[j] / sp[j], Sm = zm[j] / sm[j];
@@ -588,7 +600,6 @@ static int solve(void *prob, const double *x0, double r, const double *yeq, doub
             }
         }
         const double *JT = P->S + (size_t)(Np - N) * nv; /* J = rows Np-N.. of S (N x nv) */
-        double b2[64];
         for (int q = 0; q < nv; q++) {
             int k = P->vk[q];
             double gq = P->grad[q];
@@ -627,8 +638,6 @@ static int solve(void *prob, const double *x0, double r, const double *yeq, doub
             for (int q = 0; q < nv; q++) colj[q] = JT[(size_t)j * nv + q];
             chol_solve(P->L, nv, colj);
         }
-        double T[64 * 64];
-        int piv[64];
         for (int i2 = 0; i2 < N; i2++)
             for (int j = 0; j < N; j++) {
                 double t = 0.0;
@@ -642,7 +651,6 @@ static int solve(void *prob, const double *x0, double r, const double *yeq, doub
          * J dv - D dnu = b2: the factorisation with G J' J added is exact algebra but loses digits when G
          * is large (a terminal equality that holds), and the refinement wins them back */
         for (int ref = 0; ref < 2; ref++) {
-            double r2[64], cnu[64];
             symv(P->W, P->ld, nv, P->dv, P->r1);
             for (int q = 0; q < nv; q++) {
                 double v = P->rhs[q] - P->r1[q] - P->dk[q] * P->dv[q];
@@ -713,7 +721,7 @@ static int solve(void *prob, const double *x0, double r, const double *yeq, doub
                 P->spt[j] = sp[j] + alpha * P->dsp[j];
                 P->smt[j] = sm[j] + alpha * P->dsm[j];
             }
-            double phi = NAN, ctrial[64];
+            double phi = NAN;
             if (!simulate(P, x0, P->Ut, P->Yt, 0))
                 phi = objective(P, x0, r, rho, wc, P->Ut, P->Yt, P->spt, P->smt)
                       + barrier(P, P->Ut, ulb, uub, P->spt, P->smt, mu)
@@ -728,10 +736,9 @@ static int solve(void *prob, const double *x0, double r, const double *yeq, doub
                 /* second-order correction of the full step (the curvature of the terminal rows can make
                  * the merit function reject a good Newton step near a solution, the Maratos effect):
                  * J d = -c(x + d) in the metric of the Newton matrix, added to the step, tried once */
-                double zero_b2[64], cnu[64];
-                for (int j = 0; j < N; j++) zero_b2[j] = -ctrial[j];
+                for (int j = 0; j < N; j++) r2[j] = -ctrial[j];
                 for (int q = 0; q < nv; q++) P->r1[q] = 0.0;
-                kkt_apply(P, JT, P->M, T, piv, G, D, P->r1, zero_b2, P->cv, cnu);
+                kkt_apply(P, JT, P->M, T, piv, G, D, P->r1, r2, P->cv, cnu);
                 int inside = 1;
                 for (int q = 0; q < nv && inside; q++) {
                     int k = P->vk[q];
@@ -739,7 +746,6 @@ static int solve(void *prob, const double *x0, double r, const double *yeq, doub
                     inside = (u - ulb[k]) >= (1.0 - tau) * (U[k] - ulb[k])
                              && (uub[k] - u) >= (1.0 - tau) * (uub[k] - U[k]);
                 }
-                double spc[64], smc[64];
                 for (int j = 0; j < P->ns && inside; j++) {
                     spc[j] = P->spt[j] + cnu[j] * sp[j] / zp[j];
                     smc[j] = P->smt[j] - cnu[j] * sm[j] / zm[j];
