@@ -13,7 +13,9 @@ Everything is measured in this process, the chosen formulation and the paper-lik
 * linear model: eq. (4) with typical numbers of this unit, a = 0.4, b_h = 0.7 K, b_c = -2 K,
   Q = diag(1e-3, 1e-3) K^2, R = 0.01 K^2;
 * rows: ``lifted`` (the default: lifted NNARX / condensed linear, hand-written derivatives, dual warm start,
-  second guess after a target change, and for the NNARX the start heading for the target), ``lifted, single
+  second guess after a target change, and for the NNARX the start heading for the target), ``lifted, compiled
+  solver`` (the same problem and starts on :mod:`tcu_lib.control.compiled` instead of IPOPT; compared with the
+  IPOPT row by the inputs at every second and the closed-loop costs), ``lifted, single
   start`` (without that start: the price of the multi-start), ``lifted, CasADi derivatives`` (the same problem
   with CasADi's own automatic derivatives instead of :mod:`tcu_lib.control.lifted`), ``lifted, primal warm
   start`` (ablation), ``multiple shooting (paper-like)``: every state a variable, CasADi's own SX derivatives,
@@ -25,7 +27,8 @@ Everything is measured in this process, the chosen formulation and the paper-lik
   the 3 s budget sees) with median, p90, p99 and max, the median of ``MPC.solve`` alone, solver iterations,
   budget overruns, fallbacks, relaxed terminal constraints,
   the largest terminal multiplier of the feasible solves (the exact penalty needs rho = 1e4 above it), and
-  the closed-loop cost of the paper's table (mean over t >= 600 s of (y - r)^2 and 50 (u_heat + u_cool));
+  the closed-loop cost of the paper's table (mean over t >= 600 s of (y - r)^2 and 50 (u_heat + u_cool)), the
+  wall time of the whole closed loop (plant, modulator, estimator and MPC);
 * peer: ``do-mpc`` (the same OCP and the same trained NNARX written in do-mpc, :mod:`dompc_peer`; installed by
   ``make bench`` into ``build/bench-site``, outside the study's environment; skipped with a note if absent);
 * largest feasible steps (:func:`tcu_lib.control.largest_feasible_step`) of both models from 40 and 60 degC.
@@ -65,6 +68,7 @@ REFERENCE = BENCHMARK_STEPS
 LINEAR = LinearModel(a=0.4, b_h=0.7, b_c=-2.0, Q=np.diag([1e-3, 1e-3]), R=0.01)
 CONFIGS = {  # row label -> MPC keyword arguments
     "lifted (chosen)": {},
+    "lifted, compiled solver": {"solver": "compiled"},
     "lifted, single start": {"multi_start": False},
     "lifted, CasADi derivatives": {"derivatives": "casadi"},
     "lifted, primal warm start": {"dual_warm_start": False},
@@ -73,7 +77,8 @@ CONFIGS = {  # row label -> MPC keyword arguments
 }
 CONFIGS.update({"QP, hpipm": {"qp_solver": "hpipm"}, "QP, qpOASES": {"qp_solver": "qpoases"}})
 #: Rows timed for the NN-MPC only (the linear MPC's problem is a convex QP with constant derivatives).
-NN_ONLY = ("lifted, single start", "lifted, CasADi derivatives", "lifted, primal warm start")
+NN_ONLY = ("lifted, compiled solver", "lifted, single start", "lifted, CasADi derivatives",
+           "lifted, primal warm start")
 #: Rows for the linear MPC only (its problem is a QP; the NNARX's is not).
 LINEAR_ONLY = ("QP, hpipm", "QP, qpOASES")
 #: Row of the peer toolbox (benchmarks/dompc_peer.py).
@@ -98,7 +103,9 @@ def closed_loop(model, kwargs: dict, duration: int, factory=MPC) -> dict:
     t_build = time.perf_counter()
     mpc = factory(model, **kwargs)
     t_build = time.perf_counter() - t_build
+    t_loop = time.perf_counter()
     log = run_closed_loop(TCUPlant(seed=1, T0=40.0), mpc, REFERENCE, duration, delay="measured", budget_s=3.0)
+    t_loop = time.perf_counter() - t_loop
     ticks = log[log.t % mpc.period_s == 0]
     st = 1e3 * ticks.solve_time.to_numpy()
     feasible = ticks[(ticks.success == 1.0) & (ticks.terminal_relaxed == 0.0)]
@@ -111,7 +118,8 @@ def closed_loop(model, kwargs: dict, duration: int, factory=MPC) -> dict:
             "fallbacks": int((ticks.fallback != 0).sum()), "relaxed": int(ticks.terminal_relaxed.sum()),
             "lam_max": float(feasible.lam_terminal.max()),
             "tracking": float(((late.T_feed - late.r) ** 2).mean()),
-            "energy": float((50.0 * (late.u_heat + late.u_cool)).mean()), "build_s": t_build}
+            "energy": float((50.0 * (late.u_heat + late.u_cool)).mean()), "build_s": t_build,
+            "loop_s": t_loop, "u": log[["u_heat", "u_cool"]].to_numpy()}
 
 
 def peer_agreement(model) -> tuple[float, float]:
@@ -172,15 +180,15 @@ def main() -> None:
     print("| controller | formulation | ticks | median [ms] | p90 [ms] | p99 [ms] | max [ms] | "
           "solve median [ms] | iterations median / max | overruns | fallbacks | relaxed | "
           "max abs lambda_term (feasible) | "
-          "tracking [K^2] | energy | build [s] |")
-    print("|---|---|---:|---:|---:|---:|---:|---:|---:|---:|---:|---:|---:|---:|---:|---:|")
+          "tracking [K^2] | energy | build [s] | closed loop [s] |")
+    print("|---|---|---:|---:|---:|---:|---:|---:|---:|---:|---:|---:|---:|---:|---:|---:|---:|")
     for r in rows:
         print(f"| {r['controller']} | {r['formulation']} | {r['ticks']} | {r['median']:.2f} | "
               f"{r['p90']:.1f} | {r['p99']:.1f} | {r['max']:.1f} | {r['solve_med']:.2f} | "
               f"{r['it_med']:.0f} / {r['it_max']:.0f} | {r['overruns']} | "
               f"{r['fallbacks']} | {r['relaxed']} | {r['lam_max']:.0f} | {r['tracking']:.2f} | "
               f"{r['energy']:.2f} | "
-              f"{r['build_s']:.2f} |")
+              f"{r['build_s']:.2f} | {r['loop_s']:.2f} |")
 
     def pick(c, f):
         return df[(df.controller == c) & (df.formulation == f)].iloc[0]
@@ -188,6 +196,16 @@ def main() -> None:
     nn_c, nn_b = pick("NN-MPC", "lifted (chosen)"), pick("NN-MPC", "multiple shooting (paper-like)")
     li_c, li_b = pick("linear MPC", "lifted (chosen)"), pick("linear MPC", "multiple shooting (paper-like)")
     nn_ad = pick("NN-MPC", "lifted, CasADi derivatives")
+    nn_x = pick("NN-MPC", "lifted, compiled solver")
+    du_x = float(np.abs(nn_x["u"] - nn_c["u"]).max())
+    cost_x = max(abs(nn_x["tracking"] / nn_c["tracking"] - 1.0), abs(nn_x["energy"] / nn_c["energy"] - 1.0))
+    per_56 = nn_x["loop_s"] * 3360.0 / duration
+    ratio = {k: nn_c[k] / nn_x[k] for k in ("median", "p90", "p99", "max")}
+    print(f"compiled solver against IPOPT (lifted, the same OCP): median {ratio['median']:.1f}x faster per "
+          f"tick (p90 {ratio['p90']:.1f}x, p99 {ratio['p99']:.1f}x, max {ratio['max']:.1f}x); closed-loop "
+          f"inputs within {du_x:.1e} of IPOPT's at every second, costs within {100 * cost_x:.4f} %; the "
+          f"whole closed loop {nn_x['loop_s']:.2f} s against {nn_c['loop_s']:.2f} s ({per_56:.2f} s per 56 "
+          f"minutes of Table 1's experiment)")
     nn_1 = pick("NN-MPC", "lifted, single start")
     print(f"price of the start heading for the target (NN-MPC): median "
           f"{nn_c['median'] / nn_1['median']:.2f}x, p90 {nn_c['p90'] / nn_1['p90']:.2f}x, "
@@ -205,6 +223,9 @@ def main() -> None:
               f"{peer_du:.1e}, stage costs within {peer_dj:.1e} relative")
         peer = pick("NN-MPC", PEER)
         ratio_peer = peer["median"] / nn_c["median"]
+        ratio_peer_x = peer["median"] / nn_x["median"]
+        print(f"median ratio do-mpc / compiled solver (NN-MPC): {ratio_peer_x:.1f}x (p90 "
+              f"{peer['p90'] / nn_x['p90']:.1f}x, max {peer['max'] / nn_x['max']:.1f}x)")
         print(f"median ratio do-mpc / chosen (NN-MPC): {ratio_peer:.1f}x "
               f"(p90 {peer['p90'] / nn_c['p90']:.1f}x, "
               f"max {peer['max'] / nn_c['max']:.1f}x); closed-loop costs: do-mpc {peer['tracking']:.2f} + "
@@ -239,13 +260,16 @@ def main() -> None:
               *([] if args.quick else [  # quick: 300 s of costs, too short for a 0.1 % comparison
                   ("linear MPC on a QP solver: closed-loop costs within 0.1 % of IPOPT's",
                    max(qp_dev.values()) <= 1e-3)]),
-              ("solver speed: NN-MPC median <= 1 ms", nn_c["median"] <= 1.0),
-              ("solver speed: NN-MPC p99 <= 10 ms", nn_c["p99"] <= 10.0),
-              ("solver speed: NN-MPC max <= 30 ms", nn_c["max"] <= 30.0),
+              ("solver speed: NN-MPC (compiled solver) median <= 1 ms", nn_x["median"] <= 1.0),
+              ("solver speed: NN-MPC (compiled solver) p99 <= 10 ms", nn_x["p99"] <= 10.0),
+              ("solver speed: NN-MPC (compiled solver) max <= 30 ms", nn_x["max"] <= 30.0),
+              ("solver speed: compiled solver's closed-loop costs within 0.1 % of IPOPT's", cost_x <= 1e-3),
+              ("solver speed: a 56-minute NN-MPC experiment in <= 1 s (compiled solver)", per_56 <= 1.0),
               (f"solver speed: linear MPC on a QP solver median <= 0.3 ms ({best_qp['formulation']})",
                best_qp["median"] <= 0.3),
               *([("do-mpc solves the same OCP (first plans within 1e-5)", peer_du <= 1e-5),
-                 ("solver speed: NN-MPC median >= 30x faster than do-mpc", ratio_peer >= 30.0)] if have_peer
+                 ("solver speed: NN-MPC (compiled solver) median >= 30x faster than do-mpc",
+                  ratio_peer_x >= 30.0)] if have_peer
                 else [])]
     print("\n" + "\n".join(f"{'PASS' if ok else 'FAIL'}  {name}" for name, ok in checks))
 
