@@ -104,3 +104,7 @@ def test_bad_arguments(models):
         noise.hold_energy(mpc, T_HOLD, SEED, duration_s=-1.0)
     with pytest.raises(ValueError, match="unknown plant variant 'glycol'"):
         noise.hold_energy(mpc, T_HOLD, SEED, variant="glycol")
+    with pytest.raises(ValueError, match="noise_sweep: R"):
+        noise.noise_sweep(models["linear"], [0.5], T_HOLD, [SEED], R=0.0)
+    with pytest.raises(ValueError, match="noise_sweep: q2"):
+        noise.noise_sweep(models["linear"], [0.5], T_HOLD, [SEED], q2=-1e-3)

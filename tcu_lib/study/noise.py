@@ -108,6 +108,7 @@ def noise_sweep(model: LinearModel, q1_over_R, T: float, seeds, *, horizon: int 
     ``tracking_true`` over the seeds.
     """
     R = model.R if R is None else positive(R, "noise_sweep: R")
+    q2 = None if q2 is None else positive(q2, "noise_sweep: q2", allow_zero=True)
     rows = []
     for ratio in q1_over_R:
         Q = _filter_Q(model, ratio, R, q2)
