@@ -39,9 +39,16 @@ A solve that does not converge (iteration limit, line search, a non-finite model
 failure; :class:`~tcu_lib.control.mpc.MPC` then solves the same problem with IPOPT, so the fallback policy
 of the controller is unchanged.
 
-Build: ``gcc -O2 -fPIC -shared -ffp-contract=off`` (no fused multiply-adds, so the results do not depend on
-the CPU's instruction set), into ``build/cache/`` under a name made of the source's hash; written to a
-temporary file and renamed, so concurrent test workers never load a half-written library.
+Speed (``benchmarks/bench_mpc.py``, closed loop of 400 ticks): ticks about 3x faster than IPOPT's in the
+median. With the study's NNARX on the benchmark's reference, 326 of 393 warm solves take exactly IPOPT's
+number of iterations (a few take tens more); each iteration costs about 0.45 ms on these machines, 60 % of it
+the condensed Hessian.
+
+Build: ``gcc -O3 -fPIC -shared -ffp-contract=off -std=c99`` (no fused multiply-adds and no reassociation, so
+the results do not depend on the CPU's instruction set: builds with ``-O2``, ``-O3`` and ``-O3 -mavx2``
+gave identical bytes on the benchmark's solves), into ``build/cache/`` under a name made of the source's
+hash; written to a temporary file and renamed, so concurrent test workers never load a half-written
+library.
 """
 
 from __future__ import annotations
