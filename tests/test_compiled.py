@@ -36,6 +36,26 @@ def pair(nn):
     return MPC(nn, tol=1e-10), MPC(nn, tol=1e-10, solver="compiled")
 
 
+class CountingIpopt:
+    """The MPC's own IPOPT solver, counting its calls: the fallback of a failed compiled solve (a test that
+    passes through the fallback would compare IPOPT with IPOPT)."""
+
+    def __init__(self, solver):
+        self.solver, self.calls = solver, 0
+
+    def __call__(self, **kw):
+        self.calls += 1
+        return self.solver(**kw)
+
+    def stats(self):
+        return self.solver.stats()
+
+
+def counting(mpc: MPC) -> CountingIpopt:
+    mpc._ipopt_cold = CountingIpopt(mpc._ipopt_cold)
+    return mpc._ipopt_cold
+
+
 def _cases(nn, n: int, seed: int = 0):
     """(state, reference): steady states of the model between 35 and 70 degC, steps of up to +-12 K (some
     feasible, some beyond what the heater or cooler covers in 30 steps: relaxed terminal constraint)."""
@@ -94,8 +114,9 @@ def test_compiled_reaches_ipopts_optimum(nn, pair, terminal):
     for x, r in _cases(nn, 12):
         ref = ipopt.solve(x, r, initial="cold", terminal=terminal)
         sol = comp.solve(x, r, initial="cold", terminal=terminal)
-        if not ref.success:
+        if not ref.success:  # an infeasible hard problem: the compiled solver fails, then IPOPT too
             assert terminal == "hard" and not sol.success
+            assert not comp._solver_cold.stats()["success"] and sol.starts == ("cold", "cold/ipopt")
             continue
         assert sol.success and sol.starts == ("cold",)  # the compiled solve itself, no IPOPT fallback
         assert sol.nlp_objective == pytest.approx(ref.nlp_objective, rel=1e-7)
@@ -111,10 +132,13 @@ def test_largest_feasible_step_is_the_same(nn, pair):
     """The feasibility problem (cost weight 0, rho = 1: no objective scaling) gives the same largest
     steps by bisection as IPOPT, within the bisection's 0.05 K."""
     ipopt, comp = pair
+    comp = MPC(comp.model, tol=1e-10, solver="compiled")
+    fallback = counting(comp)
     for T, d in ((45.0, 1), (60.0, -1)):
         a = largest_feasible_step(ipopt, T, d, tol=0.05).step
         b = largest_feasible_step(comp, T, d, tol=0.05).step
         assert abs(a - b) <= 0.05 + 1e-9
+    assert fallback.calls == 0  # every feasibility solve by the compiled solver itself
 
 
 def test_heater_only_model_keeps_the_cooler_at_zero(nn):
@@ -123,6 +147,7 @@ def test_heater_only_model_keeps_the_cooler_at_zero(nn):
     heat_only = NNARX.load(paths.MODELS / "nnarx.json")
     heat_only.absent_inputs = (heat_only.input_names[1],)
     ipopt, comp = MPC(heat_only, tol=1e-10), MPC(heat_only, tol=1e-10, solver="compiled")
+    fallback = counting(comp)
     for x, r in list(_cases(nn, 4, seed=5)):
         ref, sol = ipopt.solve(x, r, initial="cold"), comp.solve(x, r, initial="cold")
         assert ref.success and sol.success
@@ -130,6 +155,7 @@ def test_heater_only_model_keeps_the_cooler_at_zero(nn):
         assert np.all(sol.u_plan[:NP - heat_only.N, 1] == 0.0)
         assert np.all(sol.u_plan[NP - heat_only.N:, 1] == comp.equilibrium(r).u[1])
         assert sol.nlp_objective == pytest.approx(ref.nlp_objective, rel=1e-7)
+    assert fallback.calls == 0
 
 
 def test_closed_loop_matches_ipopt_and_stays_compiled(nn):
@@ -179,19 +205,27 @@ def test_a_failed_compiled_solve_is_repeated_with_ipopt(nn, monkeypatch):
 
 def test_same_input_same_bytes(nn, pair):
     """Two solves of one problem give identical bytes (no state carried between calls)."""
-    comp = pair[1]
+    comp = MPC(nn, solver="compiled")
+    fallback = counting(comp)
     x, r = next(_cases(nn, 1, seed=4))
     a = comp.solve(x, r, initial="cold")
     comp.solve(*next(_cases(nn, 1, seed=6)), initial="cold")
     b = comp.solve(x, r, initial="cold")
     assert a.u_plan.tobytes() == b.u_plan.tobytes() and a.w.tobytes() == b.w.tobytes()
+    assert fallback.calls == 0
 
 
-def test_nonfinite_state_is_refused_before_the_solver(pair):
+def test_nonfinite_state_and_model_output_are_refused_before_the_solver(pair):
+    """A NaN in the state, and a finite but absurd state whose stage cost overflows (the compiled rollout's
+    check, as the IPOPT path's): no solve is made."""
     comp = pair[1]
     x = comp.equilibrium(50.0).x.copy()
     x[-3] = np.nan
     assert comp.solve(x, 50.0).status == "nonfinite_state"
+    bad = comp.solve(np.full_like(x, 1e200), 50.0)
+    assert not bad.success and bad.status == "nonfinite_model_output" and bad.n_solves == 0
+    good = comp.solve(comp.equilibrium(50.0).x, 51.0)
+    assert good.success and good.n_solves >= 1
 
 
 def test_build_is_cached_and_atomic(tmp_path, monkeypatch):
@@ -220,7 +254,7 @@ def test_errors_name_the_parameter(nn, tmp_path, monkeypatch):
     with pytest.raises(ValueError, match="CompiledSolver: max_iter must be an integer >= 1, got 0"):
         CompiledSolver(MPC(nn).ocp, max_iter=0)
     comp = MPC(nn, solver="compiled")._solver_cold
-    bad = np.tile([np.inf, 0.0, 0.0], 8)
+    bad = np.tile([np.nan, 0.0, 0.0], 8)
     with pytest.raises(ValueError, match="outputs are not finite along the plan"):
         comp.derivatives(bad, 50.0, np.zeros((NP, 2)), np.zeros(8), np.zeros((NP, 2)), np.ones((NP, 2)))
     monkeypatch.setenv("TCU_CACHE_DIR", str(tmp_path))

@@ -1,6 +1,6 @@
 r"""A compiled interior-point solver for the lifted NNARX problem of eq. (16): ``MPC(solver="compiled")``.
 
-IPOPT solves the lifted NNARX problem (:mod:`tcu_lib.control.ocp`) in 5-10 iterations from the warm start,
+IPOPT solves the lifted NNARX problem (:mod:`tcu_lib.control.ocp`) in a few iterations from the warm start,
 but each call spends about a millisecond before its first iteration (problem set-up, MUMPS's symbolic
 analysis) and another per iteration on a sparse factorisation of a 150-row KKT system. The problem itself is
 small: 44 free inputs, 30 predicted outputs that follow from them, 8 terminal rows. This module solves the
@@ -21,8 +21,9 @@ Method (the same KKT point as IPOPT's; the tests compare both from several state
 
   with :math:`Z_i = \partial z_i / \partial \bar u` (eqs. 7, 9-10). The slacks are eliminated from the
   barrier KKT system, which leaves one dense positive definite system in the free inputs (a Cholesky
-  factorisation; a multiple of the identity is added when it is not positive definite, as IPOPT corrects
-  the inertia).
+  factorisation; when it is not positive definite a multiple of the identity is added, 1e-4 first, grown by
+  100 and then by 8 until it is, starting from a third of the last one if the previous iteration needed one:
+  IPOPT's schedule, except that IPOPT remembers the last correction across iterations without one).
   Near a solution both slacks of a terminal row go to zero and the eliminated system would carry a huge
   :math:`J^\top D^{-1} J`; it is solved instead in an equivalent form with a bounded
   :math:`G = \min(D^{-1}, 10^6)` and two steps of iterative refinement on the unmodified system.
@@ -30,8 +31,9 @@ Method (the same KKT point as IPOPT's; the tests compare both from several state
   objective (by :math:`\min(1, 100 / \|\nabla f(x_0)\|_\infty)`, 0.01 for :math:`\rho = 10^4`), the
   monotone barrier update (:math:`\kappa_\mu = 0.2`, :math:`\theta_\mu = 1.5`,
   :math:`\kappa_\epsilon = 10`), fraction to the boundary :math:`\tau = \max(0.99, 1 - \mu)`, the
-  bound-multiplier safeguard :math:`\kappa_\Sigma = 10^{10}`, the inertia correction's schedule, and the
-  scaled optimality error for termination (Waechter & Biegler 2006, eq. 5) with the MPC's ``tol``.
+  bound-multiplier safeguard :math:`\kappa_\Sigma = 10^{10}`, and the scaled optimality error for
+  termination (Waechter & Biegler 2006, eq. 5, its scaling taken over the terminal and bound multipliers)
+  with the MPC's ``tol``.
   Globalisation by backtracking on the l1 merit function with one second-order correction of the full
   step, instead of IPOPT's filter; no restoration phase.
 
@@ -172,6 +174,9 @@ class CompiledSolver:
         Start from the given multipliers near the end of the central path (barrier parameter ``mu_warm``
         and bound pushes of 1e-9, as the MPC's warm IPOPT), else IPOPT's cold start (mu 0.1, pushes 1e-2).
     max_iter : int
+        Iteration limit (:data:`MAX_ITER`; the MPC's ``max_iter``, ``max_wall_time`` and ``ipopt_options``
+        apply to its IPOPT solves only). The call's ``lbg``/``ubg`` are accepted and ignored: the problem's
+        constraints are equalities.
     mu_warm : float
         Initial barrier parameter of a warm solve.
     verbose : bool
@@ -277,6 +282,9 @@ class CompiledSolver:
         else:
             v["lamx"][:] = 0.0
             v["nu"][:] = 0.0
+        # outputs of a solve that stops before its first iteration (a non-finite model output at the guess)
+        v["info"][:] = (np.nan, 0.0, np.nan, np.nan, np.nan, 0.0, 0.0)
+        v["Y"][:], v["lamdyn"][:] = np.nan, np.nan
         code = self._lib.nip_solve(self._handle, self._ptr)
         U, Y, sp, sm, lamx, info = v["U"], v["Y"], v["sp"], v["sm"], v["lamx"], v["info"]
         w = np.zeros(ocp.V.n)

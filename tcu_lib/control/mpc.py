@@ -199,6 +199,8 @@ class MPC:
         NLP solver of the lifted NNARX problem: IPOPT (default), or the compiled interior-point solver of
         :mod:`tcu_lib.control.compiled` (the same KKT point, several times faster; needs a C compiler).
         A compiled solve that fails is repeated with IPOPT from the same guess before any fallback.
+        ``max_iter``, ``max_wall_time`` and ``ipopt_options`` apply to IPOPT; the compiled solver stops after
+        :data:`tcu_lib.control.compiled.MAX_ITER` iterations, with the same ``tol``.
     strict : bool, optional
         Re-raise programming errors from :meth:`step` instead of falling back (:mod:`tcu_lib.events`);
         default the environment's ``TCU_STRICT``.

@@ -35,7 +35,7 @@ typedef struct {
     int *cmax;                  /* cmax[i]: free inputs with stage <= i (S[i] is zero beyond) */
     int *vk;                    /* vk[q]: position 2k+a in U of free input q */
     double *seq_y, *seq_u;      /* the data sequence of eq. (7): (N + Np) outputs and (N + Np) x 2 inputs */
-    double *h, *gz, *S, *M, *Mc, *W, *L, *J, *rhs, *tmp;
+    double *h, *gz, *S, *M, *Mc, *W, *L, *rhs, *tmp;
     double *Ut, *spt, *smt, *Yt;  /* trial point of the line search */
     double *mu;                 /* adjoints of the dynamics rows */
     double *dv, *dsp, *dsm, *dnu, *dzl, *dzu, *dzp, *dzm;
@@ -47,6 +47,30 @@ typedef struct {
 
 static void *xcalloc(size_t n, size_t s) { return calloc(n ? n : 1, s); }
 
+/* The problem's arrays (one list for the allocation check and nip_free) into out; returns their count. */
+#define MAX_ARRAYS 64
+static size_t arrays(Prob *P, double **out[MAX_ARRAYS]) {
+    double **list[] = {&P->A, &P->c, &P->U0, &P->seq_y, &P->seq_u, &P->h, &P->gz, &P->S, &P->M, &P->Mc, &P->W,
+                       &P->L, &P->rhs, &P->tmp, &P->Ut, &P->spt, &P->smt, &P->Yt, &P->mu, &P->dv,
+                       &P->dzl, &P->dzu, &P->zl, &P->zu, &P->grad, &P->dsp, &P->dsm, &P->dnu, &P->dzp,
+                       &P->dzm, &P->zp, &P->zm, &P->nu, &P->yT, &P->r1, &P->cv, &P->dk, &P->z, &P->w_cval,
+                       &P->w_D, &P->w_G,
+                       &P->w_e, &P->w_b2, &P->w_r2, &P->w_cnu, &P->w_ctrial, &P->w_spc, &P->w_smc, &P->w_T};
+    size_t n = sizeof(list) / sizeof(list[0]);
+    for (size_t k = 0; k < n && k < MAX_ARRAYS; k++) out[k] = list[k];
+    return n < MAX_ARRAYS ? n : MAX_ARRAYS;
+}
+
+static int allocated(Prob *P) {
+    double **arrs[MAX_ARRAYS];
+    size_t n = arrays(P, arrs);
+    for (size_t k = 0; k < n; k++)
+        if (!*arrs[k]) return 0;
+    return P->col && P->cmax && P->vk && P->w_piv;
+}
+
+void nip_free(void *p);
+
 void *nip_create(int N, int Np, int nh, const double *A, const double *c, const double *U0, double b0,
                  double ys, double yb, double lam) {
     Prob *P = (Prob *)xcalloc(1, sizeof(Prob));
@@ -56,9 +80,6 @@ void *nip_create(int N, int Np, int nh, const double *A, const double *c, const 
     P->A = (double *)xcalloc((size_t)nh * nz, sizeof(double));
     P->c = (double *)xcalloc(nh, sizeof(double));
     P->U0 = (double *)xcalloc(nh, sizeof(double));
-    memcpy(P->A, A, sizeof(double) * nh * nz);
-    memcpy(P->c, c, sizeof(double) * nh);
-    memcpy(P->U0, U0, sizeof(double) * nh);
     P->col = (int *)xcalloc(nu, sizeof(int));
     P->cmax = (int *)xcalloc(Np, sizeof(int));
     P->vk = (int *)xcalloc(nu, sizeof(int));
@@ -72,7 +93,6 @@ void *nip_create(int N, int Np, int nh, const double *A, const double *c, const 
     P->Mc = (double *)xcalloc((size_t)(nh + 1) * nup, sizeof(double));
     P->W = (double *)xcalloc((size_t)nu * nup, sizeof(double));
     P->L = (double *)xcalloc((size_t)nu * nu, sizeof(double));
-    P->J = (double *)xcalloc((size_t)N * nu, sizeof(double));
     P->rhs = (double *)xcalloc(nu, sizeof(double));
     P->tmp = (double *)xcalloc(nu + N, sizeof(double));
     P->Ut = (double *)xcalloc(nu, sizeof(double));
@@ -105,19 +125,22 @@ void *nip_create(int N, int Np, int nh, const double *A, const double *c, const 
         *work[k] = (double *)xcalloc(N, sizeof(double));
     P->w_T = (double *)xcalloc((size_t)N * N, sizeof(double));
     P->w_piv = (int *)xcalloc(N, sizeof(int));
+    if (!allocated(P)) {
+        nip_free(P);
+        return NULL;
+    }
+    memcpy(P->A, A, sizeof(double) * nh * nz);
+    memcpy(P->c, c, sizeof(double) * nh);
+    memcpy(P->U0, U0, sizeof(double) * nh);
     return P;
 }
 
 void nip_free(void *p) {
     Prob *P = (Prob *)p;
     if (!P) return;
-    double **arrs[] = {&P->A, &P->c, &P->U0, &P->seq_y, &P->seq_u, &P->h, &P->gz, &P->S, &P->M, &P->Mc, &P->W,
-                       &P->L, &P->J, &P->rhs, &P->tmp, &P->Ut, &P->spt, &P->smt, &P->Yt, &P->mu, &P->dv,
-                       &P->dzl, &P->dzu, &P->zl, &P->zu, &P->grad, &P->dsp, &P->dsm, &P->dnu, &P->dzp,
-                       &P->dzm, &P->zp, &P->zm, &P->nu, &P->yT, &P->r1, &P->cv, &P->dk, &P->z, &P->w_cval,
-                       &P->w_D, &P->w_G,
-                       &P->w_e, &P->w_b2, &P->w_r2, &P->w_cnu, &P->w_ctrial, &P->w_spc, &P->w_smc, &P->w_T};
-    for (size_t k = 0; k < sizeof(arrs) / sizeof(arrs[0]); k++) free(*arrs[k]);
+    double **arrs[MAX_ARRAYS];
+    size_t n = arrays(P, arrs);
+    for (size_t k = 0; k < n; k++) free(*arrs[k]);
     free(P->col); free(P->cmax); free(P->vk); free(P->w_piv);
     free(P);
 }
