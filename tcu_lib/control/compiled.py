@@ -42,9 +42,9 @@ failure; :class:`~tcu_lib.control.mpc.MPC` then solves the same problem with IPO
 of the controller is unchanged.
 
 Speed (``benchmarks/bench_mpc.py``, closed loop of 400 ticks): ticks about 3x faster than IPOPT's in the
-median. With the study's NNARX on the benchmark's reference, 326 of 393 warm solves take exactly IPOPT's
-number of iterations (a few take tens more); each iteration costs about 0.45 ms on these machines, 60 % of it
-the condensed Hessian.
+median; most warm solves take IPOPT's number of iterations, a few take tens more; each iteration costs about
+0.45 ms on these machines, 60 % of it the condensed Hessian (measured by hand in the session that wrote this
+module, not by the benchmark).
 
 Build: ``gcc -O3 -fPIC -shared -ffp-contract=off -std=c99`` (no fused multiply-adds and no reassociation, so
 the results do not depend on the CPU's instruction set: builds with ``-O2``, ``-O3`` and ``-O3 -mavx2``
@@ -194,9 +194,7 @@ class CompiledSolver:
         m = ocp.m
         wts = m.weights()
         # eta(z) = yb + ys (U0 tanh(A z + c) + b0), z in plant units (the scaling folded in, eq. 10)
-        A = np.ascontiguousarray(np.hstack([wts.U1 / wts.x_scale, wts.W1 / wts.u_scale]), dtype=float)
-        c = np.ascontiguousarray(wts.b1 - wts.U1 @ (wts.x_bias / wts.x_scale)
-                                 - wts.W1 @ (wts.u_bias / wts.u_scale), dtype=float)
+        A, c = (np.ascontiguousarray(v, dtype=float) for v in wts.first_layer())
         U0 = np.ascontiguousarray(wts.U0, dtype=float)
         self._lib = load()
         self._handle = self._lib.nip_create(m.N, ocp.Np, A.shape[0], A.ctypes.data, c.ctypes.data,

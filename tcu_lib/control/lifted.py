@@ -53,8 +53,7 @@ def _first_layer(m: PredictionModel, ocp: OCP) -> tuple:
     min-max scaling, so that z is in plant units (eq. 10 as :meth:`NNARX.to_casadi` builds it).
     """
     wts = m.weights()
-    A = np.hstack([wts.U1 / wts.x_scale, wts.W1 / wts.u_scale])
-    c = wts.b1 - wts.U1 @ (wts.x_bias / wts.x_scale) - wts.W1 @ (wts.u_bias / wts.u_scale)
+    A, c = wts.first_layer()
     w, p = ca.MX.sym("x", ocp.V.n), ca.MX.sym("p", ocp.np_)
     Zm = ca.reshape(ca.vertcat(w, p)[[k for idx in ocp.z_index for k in idx]], A.shape[1], ocp.Np)
     h = ca.tanh(ca.mtimes(ca.DM(A), Zm) + ca.repmat(ca.DM(c), 1, ocp.Np))

@@ -1,6 +1,6 @@
 r"""Economic MPC of the TCU (paper Section IV, eqs. 14-18) with the linear model or the NNARX.
 
-Length: about 640 lines, a third of them the documentation of the fallback policy below. The controller is
+Length: about 670 lines, a third of them the documentation of the fallback policy below. The controller is
 one state machine (warm start, last plan, fallback) and is kept in one class so that it reads in one place;
 the problem, its derivatives, the equilibrium and the estimators live in their own modules.
 
@@ -321,10 +321,10 @@ class MPC:
             self._solver_cold = build_qp_solver(f"{tag}_{qp_solver}", qp_solver, self.ocp.nlp)
             self._solver_warm, self.second_guess, self.multi_start = None, False, False
         else:
-            self._ipopt_cold = ca.nlpsol(f"{tag}_cold", "ipopt", self.ocp.nlp, cold)
+            self._ipopt_cold = ca.nlpsol(f"{tag}_cold", "ipopt", self.ocp.nlp, cold)  # also the fallback
             self._solver_cold = self._ipopt_cold
-            self._solver_warm = (ca.nlpsol(f"{tag}_warm", "ipopt", self.ocp.nlp, warm) if dual_warm_start
-                                 else None)
+            self._solver_warm = (ca.nlpsol(f"{tag}_warm", "ipopt", self.ocp.nlp, warm)
+                                 if dual_warm_start and solver == "ipopt" else None)
             if solver == "compiled":
                 compiled = CompiledSolver(self.ocp, tol=self.tol, warm=False)
                 self._solver_cold = compiled

@@ -34,6 +34,14 @@ class NNARXWeights(NamedTuple):
     y_bias: float  #: output scaling
     y_scale: float
 
+    def first_layer(self) -> tuple[np.ndarray, np.ndarray]:
+        """(A, c) of the hidden layer in plant units, :math:`a = A z + c` for :math:`z = [x; u]` (eq. 9 with
+        the min-max scaling of eq. 10 folded in): A = [U_1 / x_scale, W_1 / u_scale],
+        c = b_1 - U_1 x_bias / x_scale - W_1 u_bias / u_scale."""
+        A = np.hstack([self.U1 / self.x_scale, self.W1 / self.u_scale])
+        c = self.b1 - self.U1 @ (self.x_bias / self.x_scale) - self.W1 @ (self.u_bias / self.u_scale)
+        return A, c
+
 
 class PredictionModel:
     """What the MPC needs from a model: CasADi f, g (and eta), sizes, steady-state structure, weights.
