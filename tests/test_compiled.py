@@ -128,6 +128,24 @@ def test_compiled_reaches_ipopts_optimum(nn, pair, terminal):
     assert agreed >= 6
 
 
+def test_multipliers_of_the_fixed_inputs_are_ipopts(nn, pair):
+    """The bound multipliers of the inputs the terminal state fixes (the last N stages, lb = ub = u_eq) are
+    minus the gradient of the Lagrangian in them, as IPOPT reports them: after the shift of the plan they
+    warm-start the bound multipliers of a free input (left at 0 they cost about 2 iterations per warm solve
+    in bench_mpc's closed loop). From 8 cold solves at tol 1e-10, within 1e-6 of the largest multiplier
+    (measured: 2e-10 relative where the plans agree to 1e-10; a few 1e-6 on a degenerate plan)."""
+    ipopt, comp = pair
+    V, N = comp.ocp.V, nn.N
+    for x, r in _cases(nn, 8, seed=4):
+        ref = ipopt.solve(x, r, initial="cold")
+        sol = comp.solve(x, r, initial="cold")
+        assert ref.success and sol.success and sol.starts == ("cold",)
+        lam_ref, lam = V.get(ref.lam_x, "U")[:, NP - N:], V.get(sol.lam_x, "U")[:, NP - N:]
+        scale = float(np.abs(lam_ref).max())
+        assert scale > 1.0  # the fixed inputs do carry multipliers (the energy cost alone gives lam)
+        np.testing.assert_allclose(lam, lam_ref, rtol=0.0, atol=1e-6 * scale)
+
+
 def test_largest_feasible_step_is_the_same(nn, pair):
     """The feasibility problem (cost weight 0, rho = 1: no objective scaling) gives the same largest
     steps by bisection as IPOPT, within the bisection's 0.05 K."""

@@ -826,6 +826,20 @@ static int solve(void *prob, const double *x0, double r, const double *yeq, doub
     }
     for (int k = 0; k < nu2 + 2 * N; k++) lamx[k] = 0.0;
     for (int q = 0; q < nv; q++) lamx[P->vk[q]] = zu[q] - zl[q];
+    if (status != NIP_NONFINITE) {
+        /* a fixed input's multiplier is minus the gradient of the Lagrangian in it (what IPOPT reports):
+         * dL/du[a,k] = wc lam + mu_k d eta_k/d u_k + sum_{l=k+1}^{k+N} mu_l d eta_l/d u_k (the input is the
+         * current one of z_k and window entry k - l + N of z_l). After the shift of the plan this becomes
+         * the warm start of the bound multipliers of a free input, so it must not be left at 0. */
+        for (int k = 0; k < Np; k++)
+            for (int a = 0; a < 2; a++) {
+                if (P->col[2 * k + a] >= 0) continue;
+                double g = wc * P->lam + P->mu[k] * P->gz[(size_t)k * P->nz + 3 * N + a];
+                for (int l = k + 1; l <= k + N && l < Np; l++)
+                    g += P->mu[l] * P->gz[(size_t)l * P->nz + 3 * (k - l + N) + 1 + a];
+                lamx[2 * k + a] = -g;
+            }
+    }
     for (int j = 0; j < P->ns; j++) {
         lamx[nu2 + j] = -zp[j];
         lamx[nu2 + N + j] = -zm[j];
