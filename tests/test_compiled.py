@@ -221,6 +221,34 @@ def test_a_failed_compiled_solve_is_repeated_with_ipopt(nn, monkeypatch):
     assert sol.nlp_objective == pytest.approx(ref.nlp_objective, rel=1e-6)
 
 
+def test_a_stalled_warm_solve_starts_again_cold_and_stays_compiled(nn):
+    """A warm solve that stops (here: the stall test after 1 iteration without a tenfold drop of the
+    optimality error, provoked by a warm start at barrier parameter 0.1 instead of 1e-9, or an iteration
+    limit of 1) is solved again from the same plan with cold multipliers by the compiled solver, not by
+    IPOPT; its optimum is the warm-started one's."""
+    x, r = next(_cases(nn, 1, seed=5))
+    ref = MPC(nn, solver="compiled")
+    first = ref.solve(x, r, initial="cold")
+    # the next tick: the model's own step under the first input, the measured output 0.3 K off the
+    # prediction (a disturbance), so that the shifted plan and its multipliers need a few iterations
+    x1 = np.array(ref.m.f(x, first.u0)).ravel()
+    x1[-3] += 0.3
+    want = ref.solve(x1, r)
+    assert want.starts == ("shifted+dual",) and want.iterations > 1
+    # entries of the option vector of csrc/nnarx_ip.c: 1 max_iter, 2 mu_init, 6 stall_iters
+    cases = (({2: 0.1, 6: 1.0}, "ip_warm_start_stalled"), ({1: 1.0}, "Maximum_Iterations_Exceeded"))
+    for opts, status in cases:
+        mpc = MPC(nn, solver="compiled")
+        fallback = counting(mpc)
+        mpc.solve(x, r, initial="cold")
+        for k, v in opts.items():
+            mpc._solver_warm.opts[k] = v
+        sol = mpc.solve(x1, r)
+        assert mpc._solver_warm.stats()["return_status"] == status
+        assert sol.success and sol.starts == ("shifted+dual", "shifted+dual/cold") and fallback.calls == 0
+        assert sol.nlp_objective == pytest.approx(want.nlp_objective, rel=1e-7)
+
+
 def test_same_input_same_bytes(nn, pair):
     """Two solves of one problem give identical bytes (no state carried between calls)."""
     comp = MPC(nn, solver="compiled")
@@ -271,6 +299,8 @@ def test_errors_name_the_parameter(nn, tmp_path, monkeypatch):
         CompiledSolver(ocp)
     with pytest.raises(ValueError, match="CompiledSolver: max_iter must be an integer >= 1, got 0"):
         CompiledSolver(MPC(nn).ocp, max_iter=0)
+    with pytest.raises(ValueError, match="CompiledSolver: stall_iters must be an integer >= 1, got 2.5"):
+        CompiledSolver(MPC(nn).ocp, stall_iters=2.5)  # type: ignore[arg-type]
     comp = MPC(nn, solver="compiled")._solver_cold
     bad = np.tile([np.nan, 0.0, 0.0], 8)
     with pytest.raises(ValueError, match="outputs are not finite along the plan"):

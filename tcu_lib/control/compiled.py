@@ -78,9 +78,14 @@ CFLAGS = ("-O3", "-fPIC", "-shared", "-ffp-contract=off", "-std=c99")
 CACHE = BUILD / "cache"
 #: Status of the C solver -> the MPC's status string (IPOPT's names where the meaning is the same).
 STATUS = {0: "Solve_Succeeded", 1: "Maximum_Iterations_Exceeded", 2: "Invalid_Number_Detected",
-          3: "ip_line_search_failed", 4: "ip_factorization_failed"}
-#: Iteration limit of one compiled solve (a warm solve takes 1-10, a cold one 15-40).
+          3: "ip_line_search_failed", 4: "ip_factorization_failed", 5: "ip_warm_start_stalled"}
+#: Iteration limit of one compiled solve (a warm solve takes 1-30, a cold one 15-90).
 MAX_ITER = 200
+#: A warm solve whose optimality error has not fallen tenfold in this many iterations stops as
+#: ``ip_warm_start_stalled`` (the MPC then solves again from the same plan with cold multipliers). The
+#: successful warm solves of bench_mpc's closed loop cut it tenfold every few iterations; the stalled ones
+#: (about 1 in 50) ran to the iteration limit with steps of a few 1e-3.
+STALL_ITERS = 20
 
 _lib: Any = None
 
@@ -138,6 +143,8 @@ def load() -> Any:
         lib.nip_simulate.argtypes = [p, p, p, p]
         lib.nip_derivatives.restype = i
         lib.nip_derivatives.argtypes = [p, p, d, d, p, p, p, p, i, p, p, p]
+        lib.nip_buffer_size.restype = i
+        lib.nip_buffer_size.argtypes = [i, i]
         _lib = lib
     return _lib
 
@@ -148,7 +155,7 @@ class Layout:
     def __init__(self, N: int, Np: int):
         sizes = [("x0", 3 * N), ("scalars", 4), ("yeq", N), ("ulb", 2 * Np), ("uub", 2 * Np), ("U", 2 * Np),
                  ("sp", N), ("sm", N), ("lamx", 2 * Np + 2 * N), ("nu", N), ("Y", Np), ("lamdyn", Np),
-                 ("opts", 6), ("info", 7)]
+                 ("opts", 7), ("info", 7)]
         self.slices: dict[str, slice] = {}
         n = 0
         for name, size in sizes:
@@ -179,17 +186,21 @@ class CompiledSolver:
         constraints are equalities.
     mu_warm : float
         Initial barrier parameter of a warm solve.
+    stall_iters : int
+        :data:`STALL_ITERS`: a warm solve stops when its optimality error has not fallen tenfold in this many
+        iterations.
     verbose : bool
         Print one line per iteration to stderr (barrier parameter, infeasibilities, step sizes).
     """
 
     def __init__(self, ocp: OCP, tol: float = 1e-8, warm: bool = False, max_iter: int = MAX_ITER,
-                 mu_warm: float = 1e-9, verbose: bool = False):
+                 mu_warm: float = 1e-9, verbose: bool = False, stall_iters: int = STALL_ITERS):
         if not ocp.lifted:
             raise ValueError("CompiledSolver: only the lifted NNARX problem (MPC(model=NNARX, formulation="
                              f"'lifted')) has a compiled solver, got {ocp.m.kind} / {ocp.formulation!r}")
-        if not (isinstance(max_iter, int) and max_iter >= 1):
-            raise ValueError(f"CompiledSolver: max_iter must be an integer >= 1, got {max_iter!r}")
+        for name, val in (("max_iter", max_iter), ("stall_iters", stall_iters)):
+            if not (isinstance(val, int) and val >= 1):
+                raise ValueError(f"CompiledSolver: {name} must be an integer >= 1, got {val!r}")
         self.ocp, self.warm = ocp, bool(warm)
         m = ocp.m
         wts = m.weights()
@@ -203,10 +214,13 @@ class CompiledSolver:
         if not self._handle:
             raise MemoryError("CompiledSolver: nip_create returned NULL")
         self.layout = Layout(m.N, ocp.Np)
+        if self._lib.nip_buffer_size(m.N, ocp.Np) != self.layout.n:  # the C side reads the same offsets
+            raise RuntimeError(f"CompiledSolver: Layout has {self.layout.n} entries, csrc/nnarx_ip.c reads "
+                               f"{self._lib.nip_buffer_size(m.N, ocp.Np)}: the two disagree")
         self._buf = np.zeros(self.layout.n)
         self._v = {name: self._buf[sl] for name, sl in self.layout.slices.items()}  # views into the buffer
         self._v["opts"][:] = [tol, float(max_iter), mu_warm if warm else 0.1, 1e-9 if warm else 1e-2,
-                              1.0 if warm else 0.0, 1.0 if verbose else 0.0]
+                              1.0 if warm else 0.0, 1.0 if verbose else 0.0, float(stall_iters)]
         self.opts = self._v["opts"]
         self._ptr = self._buf.ctypes.data
         self._sim = (np.zeros(3 * m.N), np.zeros(2 * ocp.Np), np.zeros(ocp.Np))

@@ -22,5 +22,6 @@ STATUS_CODES = {
     "Insufficient_Memory": -102, "Internal_Error": -199,
     "nonfinite_state": 101, "nonfinite_model_output": 102, "nonfinite_solution": 103, "exception": 104,
     "not_solved": 105, "qp_failed": 106, "ip_line_search_failed": 107, "ip_factorization_failed": 108,
+    "ip_warm_start_stalled": 109,
     "unknown": 199,
 }

@@ -504,8 +504,12 @@ class MPC:
                                                   - 1e-9 * (1.0 + abs(best.nlp_objective)))):
                 best = cand
             if isinstance(solver, CompiledSolver) and not cand.success:
-                # the compiled solver did not converge: IPOPT from the same guess, before anything else
-                attempts.insert(0, (f"{label}/ipopt", self._ipopt_cold, w0, None, None))
+                # the compiled solver did not converge, before anything else: a warm solve again from the
+                # same plan with cold multipliers (a jammed warm start, ip_warm_start_stalled), a cold one
+                # with IPOPT from the same guess
+                retry = ((f"{label}/cold", self._solver_cold) if solver is self._solver_warm
+                         else (f"{label}/ipopt", self._ipopt_cold))
+                attempts.insert(0, (*retry, w0, None, None))
             elif label.split("/")[0] == "shifted+dual" and not cand.success and self.second_guess:
                 attempts.append(cold())  # the dual warm start failed: try once more from the cold guess
             if not attempts and not headed and (target_changed or not best.success or best.terminal_relaxed):

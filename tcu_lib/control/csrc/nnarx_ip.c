@@ -474,7 +474,7 @@ static double barrier(const Prob *P, const double *U, const double *ulb, const d
 }
 
 /* Status codes of nip_solve. */
-enum { NIP_OK = 0, NIP_MAX_ITER = 1, NIP_NONFINITE = 2, NIP_LINESEARCH = 3, NIP_FACTOR = 4 };
+enum { NIP_OK = 0, NIP_MAX_ITER = 1, NIP_NONFINITE = 2, NIP_LINESEARCH = 3, NIP_FACTOR = 4, NIP_STALLED = 5 };
 
 /*
  * One solve (called through nip_solve). In/out: U (2 Np, stage-major; fixed inputs are set to their bound),
@@ -483,7 +483,7 @@ enum { NIP_OK = 0, NIP_MAX_ITER = 1, NIP_NONFINITE = 2, NIP_LINESEARCH = 3, NIP_
  * Out: Y (Np), lamdyn (Np, the dynamics rows Y - eta, CasADi's sign), info[0..6] = objective, iterations,
  * final barrier parameter, max dual infeasibility, max terminal residual, inertia corrections, second-order
  * corrections taken.
- * opts = [tol, max_iter, mu_init, bound_push, warm (0/1)].
+ * opts = [tol, max_iter, mu_init, bound_push, warm (0/1), verbose (0/1), stall_iters].
  */
 static int solve(void *prob, const double *x0, double r, const double *yeq, double rho, double wc,
                  const double *ulb, const double *uub, int soft, double *U, double *sp, double *sm,
@@ -492,7 +492,7 @@ static int solve(void *prob, const double *x0, double r, const double *yeq, doub
     Prob *P = (Prob *)prob;
     int N = P->N, Np = P->Np, nu2 = 2 * Np;
     double tol = opts[0], mu = opts[2], push = opts[3];
-    int max_iter = (int)opts[1], warm = (int)opts[4];
+    int max_iter = (int)opts[1], warm = (int)opts[4], stall_iters = (int)opts[6];
     const double kappa_eps = 10.0, kappa_mu = 0.2, theta_mu = 1.5, kappa_sigma = 1e10, smax = 100.0;
     double *zl = P->zl, *zu = P->zu, *zp = P->zp, *zm = P->zm, *nu = P->nu;
     double *cval = P->w_cval, *D = P->w_D, *G = P->w_G, *e = P->w_e, *b2 = P->w_b2, *r2 = P->w_r2;
@@ -542,7 +542,8 @@ static int solve(void *prob, const double *x0, double r, const double *yeq, doub
     for (int j = 0; j < N; j++) nu[j] = warm ? nu_io[j] : 0.0;
 
     int it = 0, status = NIP_MAX_ITER, ncorr = 0, nsoc = 0;
-    double delta_last = 0.0, dual_inf = 0.0, prim_inf = 0.0;
+    double delta_last = 0.0, dual_inf = 0.0, prim_inf = 0.0, err_ref = 0.0;
+    int it_ref = 0;
     for (;;) {
         /* derivatives at the current point */
         if (simulate(P, x0, U, Y, 1)) { status = NIP_NONFINITE; break; }
@@ -581,6 +582,21 @@ static int solve(void *prob, const double *x0, double r, const double *yeq, doub
         double err0 = dmax(dmax(dual_inf / sd, prim_inf), comp0 / sc);
         if (err0 <= tol) { status = NIP_OK; break; }
         if (it >= max_iter) { status = NIP_MAX_ITER; break; }
+        /* A warm start sits near the end of the central path (mu at its final value from the first
+         * iteration), where Newton steps converge fast. One that has not cut the optimality error tenfold in
+         * STALL_ITERS iterations is jammed (steps cut to a few 1e-3 by the fraction to the boundary and the
+         * merit function; seen on about 1 warm solve in 50 of bench_mpc's loop, up to 200 iterations
+         * without converging); it stops, and the MPC starts again from the same plan with cold
+         * multipliers. stall_iters: 20 (CompiledSolver.STALL_ITERS). */
+        if (warm) {
+            if (it == 0 || err0 < 0.1 * err_ref) {
+                err_ref = err0;
+                it_ref = it;
+            } else if (it - it_ref >= stall_iters) {
+                status = NIP_STALLED;
+                break;
+            }
+        }
         /* barrier parameter: monotone Fiacco-McCormick update (IPOPT's default) */
         double errmu = dmax(dmax(dual_inf / sd, prim_inf), compmu / sc);
         while (errmu <= kappa_eps * mu && mu > tol / 10.0) {
@@ -886,15 +902,22 @@ int nip_derivatives(void *prob, const double *x0, double r, double wc, const dou
 /*
  * The entry point: one solve with all arguments in one buffer (one pointer to pass from Python), laid out as
  *   x0 (3N) | r, rho, wc, soft | yeq (N) | ulb, uub, U (2 Np each) | sp, sm (N each) | lamx (2 Np + 2N) |
- *   nu (N) | Y, lamdyn (Np each) | opts (6) | info (7)
+ *   nu (N) | Y, lamdyn (Np each) | opts (7) | info (7)
  * (tcu_lib.control.compiled.Layout builds the same offsets). Returns the status of solve().
  */
+#define NIP_OPTS 7
+#define NIP_INFO 7
+
+/* Length of that buffer for window N and horizon Np (compiled.py checks its Layout against it). */
+int nip_buffer_size(int N, int Np) { return 3 * N + 4 + N + 6 * Np + 2 * N + 2 * Np + 2 * N + N + 2 * Np
+                                            + NIP_OPTS + NIP_INFO; }
+
 int nip_solve(void *prob, double *b) {
     Prob *P = (Prob *)prob;
     int N = P->N, Np = P->Np;
     double *x0 = b, *sc = x0 + 3 * N, *yeq = sc + 4, *ulb = yeq + N, *uub = ulb + 2 * Np, *U = uub + 2 * Np;
     double *sp = U + 2 * Np, *sm = sp + N, *lamx = sm + N, *nu = lamx + 2 * Np + 2 * N, *Y = nu + N;
-    double *lamdyn = Y + Np, *opts = lamdyn + Np, *info = opts + 6;
+    double *lamdyn = Y + Np, *opts = lamdyn + Np, *info = opts + NIP_OPTS;
     return solve(prob, x0, sc[0], yeq, sc[1], sc[2], ulb, uub, sc[3] != 0.0, U, sp, sm, lamx, nu, Y, lamdyn,
                  opts, info);
 }
