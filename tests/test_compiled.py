@@ -261,6 +261,41 @@ def test_same_input_same_bytes(nn, pair):
     assert fallback.calls == 0
 
 
+def test_builds_with_and_without_avx2_give_the_same_bytes(nn, tmp_path, monkeypatch):
+    """The Hessian's kernel has a four-double (AVX) and a two-double variant; with no fused multiply-add
+    both sum every entry in the same order, so cold and warm solves give identical bytes (primal and dual).
+    Skipped on a CPU without AVX2, where only one variant can run."""
+    if not compiled.cpu_flags():
+        pytest.skip("this CPU has no AVX2: only the two-double kernel runs here")
+    monkeypatch.setenv("TCU_CACHE_DIR", str(tmp_path))
+    base = tuple(f for f in compiled.CFLAGS if f != "-mavx2")
+    results = []
+    for flags in (base, (*base, "-mavx2")):
+        monkeypatch.setattr(compiled, "CFLAGS", flags)
+        monkeypatch.setattr(compiled, "_lib", None)  # load the build of these flags
+        mpc = MPC(nn, solver="compiled")
+        fallback = counting(mpc)
+        sols = []
+        for x, r in _cases(nn, 3, seed=7):
+            sols.append(mpc.solve(x, r, initial="cold"))
+            x1 = np.array(mpc.m.f(x, sols[-1].u0)).ravel()  # the next tick, 0.3 K off the prediction
+            x1[-3] += 0.3
+            sols.append(mpc.solve(x1, r))  # warm
+        assert sum(s.iterations for s in sols[1::2]) >= 3
+        assert fallback.calls == 0 and all(s.success for s in sols)
+        results.append(b"".join(s.w.tobytes() + s.lam_x.tobytes() + s.lam_g.tobytes() for s in sols))
+    assert len(list(tmp_path.glob("nnarx_ip-*.so"))) == 2
+    assert results[0] == results[1]
+
+
+def test_cpu_flags_read_avx2_from_cpuinfo(monkeypatch):
+    monkeypatch.setattr(compiled.platform, "machine", lambda: "x86_64")
+    assert compiled.cpu_flags("processor : 0\nflags\t\t: fpu sse2 avx avx2 fma\n") == ("-mavx2",)
+    assert compiled.cpu_flags("flags\t\t: fpu sse2 avx avx512f\n") == ()
+    monkeypatch.setattr(compiled.platform, "machine", lambda: "aarch64")
+    assert compiled.cpu_flags("flags : avx2\n") == ()
+
+
 def test_nonfinite_state_and_model_output_are_refused_before_the_solver(pair):
     """A NaN in the state, and a finite but absurd state whose stage cost overflows (the compiled rollout's
     check, as the IPOPT path's): no solve is made."""

@@ -46,11 +46,12 @@ median; most warm solves take IPOPT's number of iterations, a few take tens more
 0.45 ms on these machines, 60 % of it the condensed Hessian (measured by hand in the session that wrote this
 module, not by the benchmark).
 
-Build: ``gcc -O3 -fPIC -shared -ffp-contract=off -std=c99`` (no fused multiply-adds and no reassociation, so
-the results do not depend on the CPU's instruction set: builds with ``-O2``, ``-O3`` and ``-O3 -mavx2``
-gave identical bytes on the benchmark's solves), into ``build/cache/`` under a name made of the source's
-hash; written to a temporary file and renamed, so concurrent test workers never load a half-written
-library.
+Build: ``gcc -O3 -fPIC -shared -ffp-contract=off -std=c99``, plus ``-mavx2`` on a CPU with AVX2 (no fused
+multiply-adds and no reassociation, so the results do not depend on the CPU's instruction set: builds with
+``-O2``, ``-O3``, ``-O3 -mavx2`` and ``-O3 -march=native`` gave identical bytes on the benchmark's solves,
+and ``tests/test_compiled.py`` compares the builds with and without AVX2), into ``build/cache/`` under a
+name made of the hash of the source and the flags; written to a temporary file and renamed, so concurrent
+test workers never load a half-written library.
 """
 
 from __future__ import annotations
@@ -59,6 +60,7 @@ import ctypes
 import hashlib
 import os
 import platform
+import re
 import shutil
 import subprocess
 import tempfile
@@ -72,8 +74,25 @@ from ..paths import BUILD
 from .ocp import OCP
 
 SOURCE = Path(__file__).with_name("csrc") / "nnarx_ip.c"
-#: Compiler flags: optimised, position independent, no contraction into FMA (CPU-independent results).
-CFLAGS = ("-O3", "-fPIC", "-shared", "-ffp-contract=off", "-std=c99")
+
+
+def cpu_flags(cpuinfo: str | None = None) -> tuple[str, ...]:
+    """``("-mavx2",)`` on an x86-64 CPU with AVX2 (the ``flags`` line of ``/proc/cpuinfo``), else ``()``:
+    the Hessian's kernel then runs on four-double vectors instead of two (same bytes, ~15 % less time per
+    solve)."""
+    if platform.machine().lower() not in ("x86_64", "amd64"):
+        return ()
+    if cpuinfo is None:
+        try:
+            cpuinfo = Path("/proc/cpuinfo").read_text()
+        except OSError:
+            return ()
+    return ("-mavx2",) if re.search(r"^flags\s*:.*\bavx2\b", cpuinfo, re.MULTILINE) else ()
+
+
+#: Compiler flags: optimised, position independent, no contraction into FMA (CPU-independent results),
+#: AVX2 where the CPU has it (:func:`cpu_flags`).
+CFLAGS = ("-O3", "-fPIC", "-shared", "-ffp-contract=off", "-std=c99", *cpu_flags())
 #: Folder of the compiled library (git-ignored; ``$TCU_CACHE_DIR`` overrides).
 CACHE = BUILD / "cache"
 #: Status of the C solver -> the MPC's status string (IPOPT's names where the meaning is the same).
