@@ -41,10 +41,15 @@ A solve that does not converge (iteration limit, line search, a non-finite model
 failure; :class:`~tcu_lib.control.mpc.MPC` then solves the same problem with IPOPT, so the fallback policy
 of the controller is unchanged.
 
-Speed (``benchmarks/bench_mpc.py``, closed loop of 400 ticks): ticks about 3x faster than IPOPT's in the
-median; most warm solves take IPOPT's number of iterations, a few take tens more; each iteration costs about
-0.45 ms on these machines, 60 % of it the condensed Hessian (measured by hand in the session that wrote this
-module, not by the benchmark).
+Speed (``benchmarks/bench_mpc.py``, closed loop of 400 ticks, 2026-12-22): ticks about 6x faster than
+IPOPT's in the median; warm solves take IPOPT's number of iterations or fewer in the median
+(``benchmarks/bench_compiled.py``); an iteration costs 0.15-0.2 ms on these machines, about half of it the
+condensed Hessian (perf, by hand).
+
+A warm solve whose optimality error has not fallen tenfold in :data:`STALL_ITERS` iterations stops
+(``ip_warm_start_stalled``): started near the end of the central path with a wrong guess of the active
+bounds, an interior-point method can jam, its steps cut to a few 1e-3 by the fraction to the boundary; the
+MPC then solves again from the same plan with cold multipliers (IPOPT's cold start), on this solver.
 
 Build: ``gcc -O3 -fPIC -shared -ffp-contract=off -std=c99``, plus ``-mavx2`` on a CPU with AVX2 (no fused
 multiply-adds and no reassociation, so the results do not depend on the CPU's instruction set: builds with
