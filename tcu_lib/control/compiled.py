@@ -37,9 +37,10 @@ Method (the same KKT point as IPOPT's; the tests compare both from several state
   Globalisation by backtracking on the l1 merit function with one second-order correction of the full
   step, instead of IPOPT's filter; no restoration phase.
 
-A solve that does not converge (iteration limit, line search, a non-finite model output) is reported as a
-failure; :class:`~tcu_lib.control.mpc.MPC` then solves the same problem with IPOPT, so the fallback policy
-of the controller is unchanged.
+A solve that does not converge (iteration limit, line search, a stalled warm start, a non-finite model
+output) is reported as a failure; :class:`~tcu_lib.control.mpc.MPC` then solves the same problem again, a
+warm solve from the same plan with cold multipliers on this solver, a cold one with IPOPT, so the fallback
+policy of the controller is unchanged.
 
 Speed (``benchmarks/bench_mpc.py``, closed loop of 400 ticks, 2026-12-22): ticks about 6x faster than
 IPOPT's in the median; warm solves take IPOPT's number of iterations or fewer in the median

@@ -198,7 +198,8 @@ class MPC:
     solver : {"ipopt", "compiled"}
         NLP solver of the lifted NNARX problem: IPOPT (default), or the compiled interior-point solver of
         :mod:`tcu_lib.control.compiled` (the same KKT point, several times faster; needs a C compiler).
-        A compiled solve that fails is repeated with IPOPT from the same guess before any fallback.
+        A warm compiled solve that fails (a stalled warm start) is repeated from the same plan with cold
+        multipliers, a cold one that fails with IPOPT from the same guess, before any fallback.
         ``max_iter``, ``max_wall_time`` and ``ipopt_options`` apply to IPOPT; the compiled solver stops after
         :data:`tcu_lib.control.compiled.MAX_ITER` iterations, with the same ``tol``.
     strict : bool, optional
