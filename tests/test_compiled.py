@@ -336,6 +336,16 @@ def test_errors_name_the_parameter(nn, tmp_path, monkeypatch):
         CompiledSolver(MPC(nn).ocp, max_iter=0)
     with pytest.raises(ValueError, match="CompiledSolver: stall_iters must be an integer >= 1, got 2.5"):
         CompiledSolver(MPC(nn).ocp, stall_iters=2.5)  # type: ignore[arg-type]
+
+    class Short(compiled.Layout):  # a Layout that disagrees with the C side (an entry forgotten)
+        def __init__(self, N: int, Np: int):
+            super().__init__(N, Np)
+            self.n -= 1
+
+    with monkeypatch.context() as mp:
+        mp.setattr(compiled, "Layout", Short)
+        with pytest.raises(RuntimeError, match=r"Layout has \d+ entries, csrc/nnarx_ip.c reads \d+: the two"):
+            CompiledSolver(MPC(nn).ocp)
     comp = MPC(nn, solver="compiled")._solver_cold
     bad = np.tile([np.nan, 0.0, 0.0], 8)
     with pytest.raises(ValueError, match="outputs are not finite along the plan"):

@@ -50,7 +50,8 @@ condensed Hessian (perf, by hand).
 A warm solve whose optimality error has not fallen tenfold in :data:`STALL_ITERS` iterations stops
 (``ip_warm_start_stalled``): started near the end of the central path with a wrong guess of the active
 bounds, an interior-point method can jam, its steps cut to a few 1e-3 by the fraction to the boundary; the
-MPC then solves again from the same plan with cold multipliers (IPOPT's cold start), on this solver.
+MPC then solves again from the same plan with cold multipliers (IPOPT's cold-start rules), on this
+solver.
 
 Build: ``gcc -O3 -fPIC -shared -ffp-contract=off -std=c99``, plus ``-mavx2`` on a CPU with AVX2 (no fused
 multiply-adds and no reassociation, so the results do not depend on the CPU's instruction set: builds with

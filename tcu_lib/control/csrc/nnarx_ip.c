@@ -317,10 +317,10 @@ static void hessian(Prob *P, double wc) {
         }
         /* W[s][t] += sum_q Mc[q][s] M[q][t] for t >= s, four rows s and four columns t at a time in
          * short vectors (sixteen doubles of accumulators in registers; entries left of the diagonal
-         * are written too and never read). Every entry is still the sum over q in order, product then sum (no fused
-         * multiply-add), so the result is the scalar loop's to the bit, with or without AVX; per solve 16 %
-         * (SSE2) and 33 % (AVX2) less time than the 2 x 4 scalar version it replaced (interleaved timing of
-         * the builds over bench_mpc's solves). */
+         * are written too and never read). Every entry is still the sum over q in order, product then
+         * sum (no fused multiply-add), so the result is the scalar loop's to the bit, with or without
+         * AVX; per solve 13-16 % (SSE2) and 28-33 % (AVX2) less time than the 2 x 4 scalar version it
+         * replaced (interleaved timing of the builds over bench_mpc's solves). */
         int cp = (ci + 3) & ~3;
         for (int q = 0; q < rows; q++)
             for (int t = ci; t < cp; t++) M[(size_t)q * ld + t] = 0.0;
@@ -617,7 +617,7 @@ static int solve(void *prob, const double *x0, double r, const double *yeq, doub
         if (it >= max_iter) { status = NIP_MAX_ITER; break; }
         /* A warm start sits near the end of the central path (mu at its final value from the first
          * iteration), where Newton steps converge fast. One that has not cut the optimality error tenfold in
-         * STALL_ITERS iterations is jammed (steps cut to a few 1e-3 by the fraction to the boundary and the
+         * stall_iters iterations is jammed (steps cut to a few 1e-3 by the fraction to the boundary and the
          * merit function; seen on about 1 warm solve in 50 of bench_mpc's loop, up to 200 iterations
          * without converging); it stops, and the MPC starts again from the same plan with cold
          * multipliers. stall_iters: 20 (CompiledSolver.STALL_ITERS). */
