@@ -21,12 +21,10 @@ Run: ``.venv/bin/python benchmarks/bench_compiled.py [--quick]`` (about 1 minute
 
 from __future__ import annotations
 
-import argparse
 from collections import Counter
 
 import numpy as np
-import torch
-from bench_mpc import REFERENCE, nnarx_model
+from bench_mpc import REFERENCE, nnarx_model, quick_settings
 
 from tcu_lib.control import MPC
 from tcu_lib.loop.simulate import run_closed_loop
@@ -83,12 +81,8 @@ def summary(rows: list[dict], key: str) -> dict:
 
 
 def main() -> None:
-    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    ap.add_argument("--quick", action="store_true", help="300 training epochs, 900 s of closed loop")
-    args = ap.parse_args()
-    torch.set_num_threads(1)
-    duration = 900 if args.quick else int(REFERENCE.duration)
-    model = nnarx_model(300 if args.quick else 1500)
+    _, duration, epochs = quick_settings(__doc__.splitlines()[0])
+    model = nnarx_model(epochs)
     rows = twin_run(model, duration)
     print(f"\n### Compiled solver against IPOPT at IPOPT's closed-loop states ({len(rows)} ticks)\n")
     print("| compiled warm start | plans agree (1e-6) | other plan, same cost (1e-9) | compiled lower / "

@@ -144,17 +144,23 @@ def peer_agreement(model) -> tuple[float, float]:
     return du, dj
 
 
-def main() -> None:
-    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+def quick_settings(description: str) -> tuple[bool, int, int]:
+    """The command line of the NN-MPC benchmarks (``--quick``), torch on one thread: (quick, closed-loop
+    duration [s], NNARX training epochs)."""
+    ap = argparse.ArgumentParser(description=description)
     ap.add_argument("--quick", action="store_true", help="300 training epochs, 900 s of closed loop")
-    args = ap.parse_args()
+    quick = ap.parse_args().quick
     torch.set_num_threads(1)
-    duration = 900 if args.quick else int(REFERENCE.duration)
+    return quick, 900 if quick else int(REFERENCE.duration), 300 if quick else 1500
+
+
+def main() -> None:
+    quick, duration, epochs = quick_settings(__doc__.splitlines()[0])
     cores = len(os.sched_getaffinity(0)) if hasattr(os, "sched_getaffinity") else os.cpu_count()
     omp = os.environ.get("OMP_NUM_THREADS", "unset")
     print(f"bench_mpc: {cores} cores available, OMP_NUM_THREADS={omp}, closed loop {duration} s = "
           f"{duration // 6} MPC ticks, plant seed 1")
-    nn = nnarx_model(300 if args.quick else 1500)
+    nn = nnarx_model(epochs)
 
     rows = []
     for mname, model in (("NN-MPC", nn), ("linear MPC", LINEAR)):
@@ -257,7 +263,7 @@ def main() -> None:
               ("linear MPC median <= 5 ms", li_c["median"] <= 5.0),
               (f"rho = {RHO:g} above the terminal multipliers of feasible solves",
                max(nn_c["lam_max"], li_c["lam_max"]) < RHO),
-              *([] if args.quick else [  # quick: 300 s of costs, too short for a 0.1 % comparison
+              *([] if quick else [  # quick: 300 s of costs, too short for a 0.1 % comparison
                   ("linear MPC on a QP solver: closed-loop costs within 0.1 % of IPOPT's",
                    max(qp_dev.values()) <= 1e-3)]),
               ("solver speed: NN-MPC (compiled solver) median <= 1 ms", nn_x["median"] <= 1.0),
