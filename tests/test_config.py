@@ -3,6 +3,7 @@
 import json
 import subprocess
 import sys
+from pathlib import Path
 
 import numpy as np
 import pytest
@@ -28,7 +29,7 @@ def test_the_key_is_the_same_in_every_process():
     assert PI.key() == RECORDED_KEY
 
 
-RECORDED_KEY = "86dd9405f26e5440"
+RECORDED_KEY = "c925bd4af500380d"  # schema 2
 
 
 def test_equal_configurations_are_one_experiment():
@@ -52,6 +53,12 @@ def test_equal_configurations_are_one_experiment():
     ({"controller": "PI", "lam": float("nan")}, r"lam must be a finite number >= 0, got nan"),
     ({"controller": "PI", "delay_s": 0.5}, r"delay_s must be an int >= 0 \[s\] or None, got 0.5"),
     ({"controller": "PI", "overrides": (("sigma", 1.0),)}, r"override\(s\) \['sigma'\]"),
+    ({"controller": "PI", "solver": "ipopt"},
+     r"solver of controller 'PI' must be one of \('',\), got 'ipopt'"),
+    ({"controller": "NN-MPC", "model": "ab" * 32, "solver": "qpoases"},
+     r"solver of controller 'NN-MPC' must be one of \('ipopt', 'compiled'\), got 'qpoases'"),
+    ({"controller": ex.LINEAR_ALS, "model": "ab" * 32, "solver": "compiled"},
+     r"must be one of \('ipopt', 'hpipm', 'qpoases'\), got 'compiled'"),
 ])
 def test_bad_configurations_are_refused(kwargs, match):
     with pytest.raises(ValueError, match=match):
@@ -62,8 +69,24 @@ def test_bad_profiles_and_schemas_are_refused():
     with pytest.raises(ValueError, match=r"name must be one of \('study', 'random_steps'\), got 'ramp'"):
         cf.Profile(name="ramp")
     d = PI.to_dict() | {"schema": 0}
-    with pytest.raises(ValueError, match=r"schema must be 1"):
+    with pytest.raises(ValueError, match=r"schema must be 2"):
         cf.ExperimentConfig.from_dict(d)
+
+
+def test_the_solver_is_part_of_the_experiment():
+    """Solvers that stop at other points of a nonconvex problem give other closed loops: the solver splits
+    the key, the default is the study's (IPOPT), and the controller gets the named one."""
+    root = Path(__file__).resolve().parents[1] / "models"
+    texts = {name: (root / f"{name}.json").read_text() for name in ("nnarx", "linear_deployed")}
+    nn = cf.ExperimentConfig("NN-MPC", model=cf.model_hash(texts["nnarx"]))
+    lin = cf.ExperimentConfig(ex.LINEAR_ALS, model=cf.model_hash(texts["linear_deployed"]))
+    assert nn.solver == lin.solver == "ipopt" and PI.solver == ""
+    assert nn.key() != nn.replace(solver="compiled").key() and nn.key() == nn.replace(solver="ipopt").key()
+    assert cf.make_controller(nn, texts["nnarx"]).solver == "ipopt"
+    assert cf.make_controller(nn.replace(solver="compiled"), texts["nnarx"]).solver == "compiled"
+    assert cf.make_controller(lin, texts["linear_deployed"]).qp_solver is None
+    for qp in ("qpoases", "hpipm"):
+        assert cf.make_controller(lin.replace(solver=qp), texts["linear_deployed"]).qp_solver == qp
 
 
 def test_run_config_is_the_experiment_of_notebook_05():

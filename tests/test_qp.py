@@ -112,3 +112,35 @@ def test_infeasible_hard_qp_falls_back():
         soft = MPC(weak, qp_solver=solver).solve(x0, 45.0)
         assert soft.success and soft.terminal_relaxed
         np.testing.assert_allclose(soft.u0, [1.0, 0.0], atol=1e-6)
+
+
+def test_qpoases_prints_no_banner(capfd):
+    """qpOASES writes its licence banner to C's standard output when it creates a problem (measured: at the
+    build and at the first solve); the MPC's QP solver keeps it off file descriptor 1, and what Python
+    prints around it still arrives."""
+    print("before", flush=True)
+    mpc = MPC(LIN, qp_solver="qpoases")
+    for _ in range(2):
+        assert mpc.solve(np.array([50.0, 50.0]), 55.0).success
+    print("after", flush=True)
+    out = capfd.readouterr().out
+    assert "qpOASES" not in out and out.split() == ["before", "after"]
+
+
+def test_quiet_stdout_drops_c_output_only_inside(capfd):
+    """The independent check of the redirection: C's printf and Python's print inside the block are
+    dropped, outside kept."""
+    import ctypes
+
+    from tcu_lib.control.qp import quiet_stdout
+
+    libc = ctypes.CDLL(None)
+    libc.printf(b"kept-1\n")
+    libc.fflush(None)
+    with quiet_stdout():
+        libc.printf(b"dropped\n")
+        print("dropped too")
+    print("kept-2", flush=True)
+    libc.printf(b"kept-3\n")
+    libc.fflush(None)
+    assert capfd.readouterr().out.split() == ["kept-1", "kept-2", "kept-3"]

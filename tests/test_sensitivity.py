@@ -48,6 +48,25 @@ def test_runs_shared_by_cells_are_one_configuration():
     assert delays == {0, 1, 3}
 
 
+def test_every_mpc_run_names_the_sweeps_solver():
+    """The grids build every MPC run with the solvers of the model set (default: the sweep's fast ones), the
+    PI with none; a set with IPOPT gives the same grid on the study's default solver."""
+    rows = sens.rows(quick=True)
+    base = rows[0].condition
+    for solvers in (sens.SWEEP_SOLVERS, {"NN-MPC": "ipopt", "linear": "ipopt"}):
+        models = models_for(rows)
+        models.solvers = dict(solvers)
+        profile = sens.Profile(quick=True)
+        cfgs = (sens.table1_configs(models, base, [7], profile)
+                + sens.front_configs(models, base, [7], profile)
+                + sens.map_configs(models, rows, sens.STEP_SIZES, seeds=[7]))
+        got = {(c.controller, c.solver) for c in cfgs}
+        linear = solvers["linear"]
+        assert got == {("PI", ""), ("NN-MPC", solvers["NN-MPC"]), (sens.ex.LINEAR_MLE, linear),
+                       (sens.ex.LINEAR_ALS, linear)}
+    assert sens.SWEEP_SOLVERS == {"NN-MPC": "compiled", "linear": "qpoases"}
+
+
 def test_the_implied_step_size_inverts_a_power_law():
     """Synthetic PI rows whose tracking/energy ratio is c * s**p exactly: the implied size is the s at
     which the ratio is the paper's."""

@@ -7,7 +7,10 @@ matrices from the same NLP the IPOPT path solves, so both solve one problem; ``M
 one of :data:`QP_SOLVERS`:
 
 * ``"hpipm"``: an interior-point QP solver (dense here: the condensed problem has no stage structure left);
-* ``"qpoases"``: an active-set solver (prints its licence banner when built).
+* ``"qpoases"``: an active-set solver. It prints its licence banner whenever it creates a problem (when
+  built and at the first solve: twice per MPC, so twice per run of a sweep), through CasADi's output stream,
+  which is Python's ``sys.stdout``; :func:`qp_solver` silences both that and C's standard output meanwhile
+  (:func:`quiet_stdout`).
 
 HiGHS (also in CasADi) is left out: in the closed loop of ``benchmarks/bench_mpc.py`` it failed on 8 of 400
 ticks and took 27 s on one.
@@ -21,6 +24,12 @@ handles it as an IPOPT failure.
 
 from __future__ import annotations
 
+import contextlib
+import ctypes
+import io
+import os
+import sys
+from collections.abc import Iterator
 from typing import Any
 
 import casadi as ca
@@ -34,12 +43,54 @@ _OPTIONS: dict[str, dict[str, Any]] = {
 }
 
 
-def qp_solver(name: str, solver: str, nlp: dict) -> ca.Function:
+@contextlib.contextmanager
+def quiet_stdout() -> Iterator[None]:
+    """Drop what the block prints: Python's ``sys.stdout`` (where CasADi sends its plugins' output) is
+    replaced, and file descriptor 1 (C's standard output) goes to the null device. What was printed before
+    is flushed first."""
+    libc = ctypes.CDLL(None)
+    sys.stdout.flush()
+    libc.fflush(None)
+    saved = os.dup(1)
+    try:
+        with open(os.devnull, "wb") as null:
+            os.dup2(null.fileno(), 1)
+        with contextlib.redirect_stdout(io.StringIO()):
+            yield
+    finally:
+        libc.fflush(None)  # what the block printed into C's buffer goes to the null device, not later to 1
+        os.dup2(saved, 1)
+        os.close(saved)
+
+
+class QPSolver:
+    """A CasADi ``qpsol`` called like ``nlpsol`` (``solver(**args)``, :meth:`stats`), whose first call (where
+    qpOASES creates its problem and prints its banner) runs under :func:`quiet_stdout`."""
+
+    def __init__(self, name: str, solver: str, nlp: dict):
+        opts = {"print_time": False, "error_on_fail": False, **_OPTIONS[solver]}
+        with quiet_stdout():
+            self.function = ca.qpsol(name, solver, nlp, opts)
+        self._called = False
+
+    def __call__(self, **args: Any) -> dict:
+        if self._called:
+            return self.function(**args)
+        with quiet_stdout():
+            out = self.function(**args)
+        self._called = True
+        return out
+
+    def stats(self) -> dict:
+        return self.function.stats()
+
+
+def qp_solver(name: str, solver: str, nlp: dict) -> QPSolver:
     """CasADi ``qpsol`` of ``nlp`` (quadratic objective, linear constraints) with ``solver`` of
-    :data:`QP_SOLVERS`, silent, returning (not raising) on a failed solve."""
+    :data:`QP_SOLVERS`, silent (no banner, no timings), returning (not raising) on a failed solve."""
     if solver not in QP_SOLVERS:
         raise ValueError(f"MPC: qp_solver must be one of {QP_SOLVERS} or None, got {solver!r}")
-    return ca.qpsol(name, solver, nlp, {"print_time": False, "error_on_fail": False, **_OPTIONS[solver]})
+    return QPSolver(name, solver, nlp)
 
 
 def qp_status(stats: dict) -> tuple[str, int]:

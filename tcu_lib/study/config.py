@@ -28,6 +28,8 @@ import numpy as np
 import pandas as pd
 
 from ..control import MPC
+from ..control.mpc import SOLVERS
+from ..control.qp import QP_SOLVERS
 from ..data.dataset import unit_params
 from ..loop.pi import PIController
 from ..loop.references import Steps, random_step_sizes
@@ -41,8 +43,9 @@ from ..settings import BUDGET_S, COST_WINDOW_MIN, HORIZON, LAMBDA, MPC_DELAY_S
 from . import experiments as ex
 from . import metrics
 
-#: Version of the configuration's JSON form; part of every key, raised when a field changes meaning.
-SCHEMA = 1
+#: Version of the configuration's JSON form; part of every key, raised when a field changes meaning
+#: (2: the ``solver`` field).
+SCHEMA = 2
 #: Controllers a configuration can name (the rows of Table 1). The linear MPC rows differ only in the noise
 #: model of their Kalman filter, which is part of the model file (``linear.json`` / ``linear_deployed.json``).
 CONTROLLERS = ex.CONTROLLERS
@@ -50,6 +53,10 @@ CONTROLLERS = ex.CONTROLLERS
 #: experiment_profile` and random steps of a given size range (:func:`~tcu_lib.loop.references.
 #: random_step_sizes`).
 PROFILES = ("study", "random_steps")
+#: Solvers a configuration can name per kind of controller: the NLP solver of the NN-MPC
+#: (:data:`tcu_lib.control.mpc.SOLVERS`), IPOPT or a QP solver for the linear MPC
+#: (:data:`tcu_lib.control.qp.QP_SOLVERS`); the PI has none ("").
+CONTROLLER_SOLVERS = {"PI": ("",), "NN-MPC": SOLVERS, "linear": ("ipopt", *QP_SOLVERS)}
 
 
 @dataclass(frozen=True)
@@ -121,6 +128,11 @@ class ExperimentConfig:
     window_min : (float, float)
         Averaging window of the costs [min]; None: the study's (10, 56), or (4, 14) for a quick study profile,
         or (10, end of the profile) for random steps.
+    solver : str, optional
+        The MPC's solver (:data:`CONTROLLER_SOLVERS`): ``"ipopt"`` or ``"compiled"`` for the NN-MPC,
+        ``"ipopt"``, ``"qpoases"`` or ``"hpipm"`` for a linear MPC; None: ``"ipopt"`` (the study's default),
+        ``""`` for the PI. Part of the key: solvers that stop at different points of a nonconvex problem give
+        different closed loops.
     """
 
     controller: str
@@ -136,6 +148,7 @@ class ExperimentConfig:
     budget_s: float = BUDGET_S
     seed: int = 7
     window_min: tuple[float, float] | None = None
+    solver: str | None = None
 
     def __post_init__(self):
         if self.controller not in CONTROLLERS:
@@ -162,6 +175,12 @@ class ExperimentConfig:
             raise ValueError(f"ExperimentConfig: delay_s must be an int >= 0 [s] or None, got "
                              f"{self.delay_s!r}")
         object.__setattr__(self, "delay_s", delay)
+        kind = "PI" if pi else ("NN-MPC" if self.controller == "NN-MPC" else "linear")
+        solver = self.solver if self.solver is not None else CONTROLLER_SOLVERS[kind][0]
+        if solver not in CONTROLLER_SOLVERS[kind]:
+            raise ValueError(f"ExperimentConfig: solver of controller {self.controller!r} must be one of "
+                             f"{CONTROLLER_SOLVERS[kind]}, got {self.solver!r}")
+        object.__setattr__(self, "solver", solver)
         object.__setattr__(self, "overrides", tuple(sorted((str(k), float(v)) for k, v in self.overrides)))
         unit_params(self.variant, dict(self.overrides))  # unknown fields and bad values fail here, not later
         if self.window_min is None:
@@ -237,7 +256,10 @@ def make_controller(config: ExperimentConfig, model_text: str = "") -> Controlle
         raise ValueError(f"run_config: controller {config.controller!r} needs "
                          f"{'a linear model' if linear else 'an NNARX'}, model {config.model[:12]} is a "
                          f"{type(model).__name__}")
-    return MPC(model, horizon=config.horizon, lam=config.lam)
+    if linear:
+        qp = None if config.solver == "ipopt" else config.solver
+        return MPC(model, horizon=config.horizon, lam=config.lam, qp_solver=qp)
+    return MPC(model, horizon=config.horizon, lam=config.lam, solver=config.solver or "ipopt")
 
 
 def run_config(config: ExperimentConfig, model_text: str = "") -> tuple[dict[str, Any], pd.DataFrame]:

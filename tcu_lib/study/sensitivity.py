@@ -45,6 +45,12 @@ MAP_PROFILE = Profile(name="random_steps", duration_s=2160.0, first_hold_s=300.0
                       hold_max_s=540.0, low=40.0, high=65.0, start=50.0)
 #: lambda of the tracking-energy front (eq. (14)).
 FRONT_LAMBDAS = (0.0, 5.0, 10.0, 20.0, 50.0, 100.0, 200.0)
+#: Solvers of the sweep's MPC runs (``ExperimentConfig.solver``): the compiled interior-point solver of the
+#: NN-MPC and qpOASES for the linear MPC, which make a 56-minute run 3.7x and 2.1x faster than IPOPT. They
+#: solve the same problems; on the nonconvex NN-MPC problem they can stop in other local optima on some ticks,
+#: which moves a run's total by a few hundredths either way (README, notebook 07). ``{"NN-MPC": "ipopt",
+#: "linear": "ipopt"}`` runs the sweep on the study's default solver.
+SWEEP_SOLVERS = {"NN-MPC": "compiled", "linear": "qpoases"}
 
 
 @dataclass(frozen=True)
@@ -93,6 +99,8 @@ class ModelSet:
 
     texts: dict[str, str] = field(default_factory=dict)
     hashes: dict[Condition, dict[str, Any]] = field(default_factory=dict)
+    #: solver per kind of MPC ("NN-MPC", "linear") of every configuration built from this set
+    solvers: dict[str, str] = field(default_factory=lambda: dict(SWEEP_SOLVERS))
 
     def add(self, condition: Condition, files: Mapping[str, Any]) -> None:
         """Register ``files`` (``linear``, ``deployed``, ``nnarx`` texts and the PI gains ``Kp``, ``Ki``)."""
@@ -104,9 +112,10 @@ class ModelSet:
         self.hashes[condition] = entry
 
 
-def _mpc(controller: str, entry: Mapping[str, Any], **kw) -> ExperimentConfig:
+def _mpc(controller: str, models: ModelSet, entry: Mapping[str, Any], **kw) -> ExperimentConfig:
     role = {"NN-MPC": "nnarx", ex.LINEAR_MLE: "linear", ex.LINEAR_ALS: "deployed"}[controller]
-    return ExperimentConfig(controller, model=entry[role], **kw)
+    solver = models.solvers["NN-MPC" if controller == "NN-MPC" else "linear"]
+    return ExperimentConfig(controller, model=entry[role], solver=solver, **kw)
 
 
 def _plant(condition: Condition) -> dict[str, Any]:
@@ -121,7 +130,7 @@ def table1_configs(models: ModelSet, baseline: Condition, seeds: Sequence[int], 
     for s in seeds:
         out.append(ExperimentConfig("PI", Kp=e["Kp"], Ki=e["Ki"], profile=profile, seed=s,
                                     **_plant(baseline)))
-        out += [_mpc(c, e, profile=profile, seed=s, **_plant(baseline)) for c in ex.CONTROLLERS[1:]]
+        out += [_mpc(c, models, e, profile=profile, seed=s, **_plant(baseline)) for c in ex.CONTROLLERS[1:]]
     return out
 
 
@@ -142,7 +151,8 @@ def map_configs(models: ModelSet, map_rows: Sequence[Row], step_sizes: Mapping[s
             for s in seeds:
                 p = step_profile(sizes, s, base)
                 out.append(ExperimentConfig("PI", Kp=Kp, Ki=Ki, profile=p, seed=s, **_plant(row.condition)))
-                out.append(_mpc("NN-MPC", e, profile=p, seed=s, delay_s=row.delay_s, **_plant(row.condition)))
+                out.append(_mpc("NN-MPC", models, e, profile=p, seed=s, delay_s=row.delay_s,
+                                **_plant(row.condition)))
     return out
 
 
@@ -154,7 +164,7 @@ def front_configs(models: ModelSet, baseline: Condition, seeds: Sequence[int], p
     out = []
     for s in seeds:
         for lam in lambdas:
-            out += [_mpc(c, e, profile=profile, seed=s, lam=float(lam), **_plant(baseline))
+            out += [_mpc(c, models, e, profile=profile, seed=s, lam=float(lam), **_plant(baseline))
                     for c in (ex.LINEAR_ALS, "NN-MPC")]
         for Kp, Ki in ((e["Kp"], e["Ki"]), PI_OVERSHOOT):
             out.append(ExperimentConfig("PI", Kp=Kp, Ki=Ki, profile=profile, seed=s, **_plant(baseline)))
@@ -245,11 +255,13 @@ class Study:
 
 
 def run(client, cache_dir, base: Condition, base_files: Mapping[str, Any], *, seeds: Sequence[int],
-        map_seeds: Sequence[int], front_seeds: Sequence[int], progress: bool = True) -> Study:
+        map_seeds: Sequence[int], front_seeds: Sequence[int], progress: bool = True,
+        solvers: Mapping[str, str] | None = None) -> Study:
     """The whole sweep of notebook 07 on ``client``, cached under ``cache_dir``.
 
     ``base``: the unit of the study's data set; ``base_files``: its model texts (notebooks 02, 03) and PI
-    gains (quick: ``base.quick``, with the map's short profiles and fewer rows and lambdas). Three phases: the
+    gains (quick: ``base.quick``, with the map's short profiles and fewer rows and lambdas); ``solvers``:
+    the MPCs' solvers (default :data:`SWEEP_SOLVERS`; keys ``"NN-MPC"`` and ``"linear"``). Three phases: the
     models of every other condition; Table 1, the front and the map's fixed step sizes; the map's column at
     the implied step size (known only once the PI has run at the fixed sizes). Any failed run raises at the
     end of its phase, with the list of failures.
@@ -260,7 +272,7 @@ def run(client, cache_dir, base: Condition, base_files: Mapping[str, Any], *, se
 
     timing: dict[str, float] = {}
     quick = base.quick
-    models = ModelSet()
+    models = ModelSet(solvers={**SWEEP_SOLVERS, **(solvers or {})})
     models.add(base, base_files)
     map_rows = rows(base, quick)
     t = time.perf_counter()
