@@ -177,6 +177,41 @@ def test_unreachable_reference_is_reported(nn):
     assert EquilibriumSolver(nn).solve(50.0).gap <= 1e-6
 
 
+def test_sqp_route_of_the_equilibrium_equals_ipopts(nn):
+    """nlp_solver="sqp" (CasADi's sqpmethod, the compiled NN-MPC's route) reaches IPOPT's solutions of both
+    3-variable problems: reachable and unreachable references, inputs on and off their bounds. 1e-9: both
+    stop at tolerance 1e-12 and the output is polished to round-off; measured 1.1e-12 at most (an interior
+    point leaves an idle actuator ~1e-15 above 0, the SQP's active set puts it at 0)."""
+    ipopt, sqp = EquilibriumSolver(nn), EquilibriumSolver(nn, nlp_solver="sqp")
+    assert sqp.nlp_solver == "sqp" and ipopt.nlp_solver == "ipopt"
+    seen = set()
+    for r in (5.0, 20.0, 38.0, 45.0, 52.0, 60.0, 75.0, 95.0, 200.0):
+        a, b = ipopt.solve(r), sqp.solve(r)
+        assert a.reachable == b.reachable
+        seen.add(a.reachable)
+        np.testing.assert_allclose(b.u, a.u, rtol=0, atol=1e-9)
+        assert b.y == pytest.approx(a.y, abs=1e-9) and b.gap == pytest.approx(a.gap, abs=1e-9)
+        assert b.cost == pytest.approx(a.cost, abs=1e-9) and b.residual <= 1e-8
+    assert seen == {True, False}  # both kinds of reference were checked
+    with pytest.raises(ValueError, match=r"nlp_solver must be 'ipopt' or 'sqp', got 'newton'"):
+        EquilibriumSolver(nn, nlp_solver="newton")
+    # the linear model's closed form and the full-state check need no SQP route
+    assert EquilibriumSolver(nn, method="nlp", nlp_solver="sqp").nlp_solver == "ipopt"
+
+
+def test_sqp_route_falls_back_to_ipopt(nn, monkeypatch):
+    """SQP solves that cannot converge (one iteration allowed) leave the answer to IPOPT: the same result."""
+    import importlib
+
+    eqm = importlib.import_module("tcu_lib.control.equilibrium")  # the package exports a function so named
+    monkeypatch.setattr(eqm, "SQP_OPTIONS", {**eqm.SQP_OPTIONS, "max_iter": 1})
+    sqp = EquilibriumSolver(nn, nlp_solver="sqp")
+    a, b = EquilibriumSolver(nn).solve(45.0), sqp.solve(45.0)
+    assert not sqp._sqp[0].stats()["success"]  # its economic solves did fail
+    np.testing.assert_array_equal(b.u, a.u)
+    assert b.y == a.y and b.reachable
+
+
 # ---------------------------------------------------------------------------------------- OCP, eq. (16)
 @pytest.mark.parametrize("formulation", ["lifted", "multiple_shooting"])
 def test_nnarx_solution_terminal_bounds_and_model(nn, nn_state, formulation):

@@ -11,6 +11,7 @@ from __future__ import annotations
 
 import math
 from dataclasses import dataclass
+from typing import Any
 
 import casadi as ca
 import numpy as np
@@ -23,6 +24,13 @@ from .prediction import as_prediction_model
 
 #: A reference is reachable when some u in [0, 1]^2 has it as steady output to within this [K].
 REACH_TOL = 1e-6
+#: CasADi ``sqpmethod`` for the 3-variable problems (``nlp_solver="sqp"``): exact Hessian, the active-set QP
+#: solver qrqp, silent; primal and dual tolerance 1e-12 as IPOPT's ``tol`` here (the result is a target the
+#: MPC must hit to TERMINAL_TOL); a failed solve returns (its start is then dropped), never raises.
+SQP_OPTIONS: dict[str, Any] = {"qpsol": "qrqp", "qpsol_options": {"print_iter": False, "print_header": False,
+                                                                  "error_on_fail": False},
+               "print_header": False, "print_iteration": False, "print_status": False, "print_time": False,
+               "tol_pr": 1e-12, "tol_du": 1e-12, "max_iter": 100, "error_on_fail": False}
 
 
 @dataclass(frozen=True)
@@ -111,11 +119,15 @@ class EquilibriumSolver:
       .. math::  \min_{y,\ u \in \mathcal U} (y - r)^2 + \lambda (u^{heat} + u^{cool}) \quad
                  \text{s.t.} \quad y = \eta([y; u; \dots; y; u], u)
 
-      (``method="structured"``), solved by IPOPT from several starts since it is nonconvex (y = r with
-      u = (0, 0), (0.3, 0), (0, 0.3), and the input of the steady state closest to r); the lowest cost wins.
+      (``method="structured"``), solved from several starts since it is nonconvex (y = r with u = (0, 0),
+      (0.3, 0), (0, 0.3), and the input of the steady state closest to r); the lowest cost wins.
       Reachability is a second small problem, :math:`\min_{u \in \mathcal U,\ t} t` s.t.
       :math:`|\eta([r; u; \dots], u) - r| \le t`, from five starts: r is reachable iff the smallest residual
-      found is at most :data:`REACH_TOL`.
+      found is at most :data:`REACH_TOL`. Both problems go to IPOPT, or with ``nlp_solver="sqp"`` to CasADi's
+      ``sqpmethod`` (exact Hessian, the active-set QP solver ``qrqp``): the same local solutions (inputs
+      equal to ~1e-15 from the bench's references) in a seventh of the time (IPOPT spends about 3 ms per
+      start of these 3-variable problems, most of it its own set-up), which is what a reference change costs
+      the compiled NN-MPC. Where no SQP start converges, or none finds r reachable, IPOPT solves again.
     * ``method="nlp"`` (either model): eq. (15) with the full state as variables,
       :math:`\min_{x, u} l(g(x), u, r)` s.t. :math:`x = f(x, u)`, from the same starts: the independent check
       of the two routes above.
@@ -127,6 +139,9 @@ class EquilibriumSolver:
         :math:`\lambda` of eq. (14).
     method : {"auto", "nlp"}
         ``"auto"``: analytic (linear) or structured (NNARX); ``"nlp"``: the full-state NLP.
+    nlp_solver : {"ipopt", "sqp"}
+        Solver of the structured NNARX problems (the full-state NLP is always solved by IPOPT, as the
+        independent check); see above.
     """
 
     #: starts of the economic NLP (u_heat, u_cool), with y = r
@@ -134,11 +149,13 @@ class EquilibriumSolver:
     #: starts of the reachability problem
     REACH_STARTS = ((0.0, 0.0), (1.0, 0.0), (0.0, 1.0), (0.3, 0.0), (0.0, 0.3))
 
-    def __init__(self, model, lam: float = LAMBDA, method: str = "auto"):
+    def __init__(self, model, lam: float = LAMBDA, method: str = "auto", nlp_solver: str = "ipopt"):
         self.m = m = as_prediction_model(model)
         self.lam = positive(lam, "lam", allow_zero=True)
         if method not in ("auto", "nlp"):
             raise ValueError(f"EquilibriumSolver: method must be 'auto' or 'nlp', got {method!r}")
+        if nlp_solver not in ("ipopt", "sqp"):
+            raise ValueError(f"EquilibriumSolver: nlp_solver must be 'ipopt' or 'sqp', got {nlp_solver!r}")
         self.method = "nlp" if method == "nlp" else ("analytic" if m.kind == "linear" else "structured")
         # tight tolerance on the unscaled problem (K and inputs in [0, 1] are well scaled): the result is a
         # target the MPC must hit to TERMINAL_TOL. bound_relax_factor 0: u stays inside [0, 1]^2, so no
@@ -146,12 +163,15 @@ class EquilibriumSolver:
         opts = {**IPOPT_QUIET, "ipopt.tol": 1e-12, "ipopt.max_iter": 300, "ipopt.nlp_scaling_method": "none",
                 "ipopt.bound_relax_factor": 0.0}
         r = ca.SX.sym("r")
+        self.nlp_solver = nlp_solver if self.method == "structured" else "ipopt"
+        #: the SQP solvers (economic problem, reachability) tried before IPOPT's, or None
+        self._sqp: tuple[ca.Function, ca.Function] | None = None
         if self.method == "structured":
             v = ca.SX.sym("v", 3)  # (y, u_heat, u_cool)
             # min l(y, u, r) s.t. y = eta([y; u; ...; y; u], u)   (eq. 15 at the steady state of eq. 7)
-            self._econ = ca.nlpsol("eq15_structured", "ipopt", {
-                "x": v, "p": r, "f": stage_cost(v[0], v[1:3], r, self.lam),
-                "g": v[0] - m.eta(ca.repmat(v, m.N, 1), v[1:3])}, opts)
+            econ_nlp = {"x": v, "p": r, "f": stage_cost(v[0], v[1:3], r, self.lam),
+                        "g": v[0] - m.eta(ca.repmat(v, m.N, 1), v[1:3])}
+            self._econ = ca.nlpsol("eq15_structured", "ipopt", econ_nlp, opts)
         elif self.method == "nlp":
             w = ca.SX.sym("w", m.nx + 2)  # (x, u)
             x, u = w[:m.nx], w[m.nx:]
@@ -166,8 +186,11 @@ class EquilibriumSolver:
             q = ca.SX.sym("q", 3)  # (u_heat, u_cool, t)
             e = m.eta(ca.repmat(ca.vertcat(r, q[0:2]), m.N, 1), q[0:2]) - r
             # min t s.t. -t <= eta([r; u; ...], u) - r <= t
-            self._reach = ca.nlpsol("eq15_reach", "ipopt", {
-                "x": q, "p": r, "f": q[2], "g": ca.vertcat(q[2] + e, q[2] - e)}, opts)
+            reach_nlp = {"x": q, "p": r, "f": q[2], "g": ca.vertcat(q[2] + e, q[2] - e)}
+            self._reach = ca.nlpsol("eq15_reach", "ipopt", reach_nlp, opts)
+            if self.nlp_solver == "sqp":
+                self._sqp = (ca.nlpsol("eq15_structured_sqp", "sqpmethod", econ_nlp, SQP_OPTIONS),
+                             ca.nlpsol("eq15_reach_sqp", "sqpmethod", reach_nlp, SQP_OPTIONS))
 
     def _loss_terms(self) -> tuple[float, float, float, float, float, float] | None:
         """(ell, T_loss, b_h, b_c, T_min, T_max) of a linear model with a heat loss ell > 0, else None."""
@@ -195,17 +218,19 @@ class EquilibriumSolver:
             T_min, T_max = loss[4], loss[5]
             return max(T_min - r, r - T_max, 0.0), self._holding_input(min(max(r, T_min), T_max), loss)
         best_t, best_u = math.inf, np.zeros(2)
-        for u0 in self.REACH_STARTS:
-            t0 = abs(self.m.steady_residual(r, u0))
-            sol = self._reach(x0=[*u0, t0 + 1.0], p=r, lbx=[0.0, 0.0, 0.0], ubx=[1.0, 1.0, math.inf],
-                              lbg=0.0, ubg=math.inf)
-            u = np.clip(np.array(sol["x"]).ravel()[:2], 0.0, 1.0)
-            # the true residual at the returned u (not the solver's t, loose if IPOPT failed)
-            t = abs(self.m.steady_residual(r, u)) if np.all(np.isfinite(u)) else math.inf
-            if t < best_t:
-                best_t, best_u = t, u
-            if best_t <= REACH_TOL:
-                break
+        # the SQP solver first where chosen; IPOPT (again) unless that found r reachable
+        for reach in ([self._sqp[1]] if self._sqp else []) + [self._reach]:
+            for u0 in self.REACH_STARTS:
+                t0 = abs(self.m.steady_residual(r, u0))
+                sol = reach(x0=[*u0, t0 + 1.0], p=r, lbx=[0.0, 0.0, 0.0], ubx=[1.0, 1.0, math.inf],
+                            lbg=0.0, ubg=math.inf)
+                u = np.clip(np.array(sol["x"]).ravel()[:2], 0.0, 1.0)
+                # the true residual at the returned u (not the solver's t, loose if the solver failed)
+                t = abs(self.m.steady_residual(r, u)) if np.all(np.isfinite(u)) else math.inf
+                if t < best_t:
+                    best_t, best_u = t, u
+                if best_t <= REACH_TOL:
+                    return best_t, best_u
         return best_t, best_u
 
     def _polish(self, y: float, u: np.ndarray) -> float:
@@ -237,16 +262,20 @@ class EquilibriumSolver:
             x, u = np.array([r, r]), np.zeros(2)
         else:
             best_f, best_w = math.inf, None
-            for u0 in (*self.STARTS, tuple(u_near)):
-                if self.method == "structured":
-                    w0, lbx, ubx = [r, *u0], [-math.inf, 0.0, 0.0], [math.inf, 1.0, 1.0]
-                else:
-                    w0 = [*m.x_of(r, u0), *u0]
-                    lbx, ubx = [-math.inf] * m.nx + [0.0, 0.0], [math.inf] * m.nx + [*m.u_max]
-                sol = self._econ(x0=w0, p=r, lbx=lbx, ubx=ubx, lbg=0.0, ubg=0.0)
-                w, f = np.array(sol["x"]).ravel(), float(sol["f"])
-                if self._econ.stats()["success"] and np.all(np.isfinite(w)) and f < best_f - 1e-12:
-                    best_f, best_w = f, w
+            # the SQP solver first where chosen; IPOPT only if none of its starts converged
+            for econ in ([self._sqp[0]] if self._sqp else []) + [self._econ]:
+                if best_w is not None:
+                    break
+                for u0 in (*self.STARTS, tuple(u_near)):
+                    if self.method == "structured":
+                        w0, lbx, ubx = [r, *u0], [-math.inf, 0.0, 0.0], [math.inf, 1.0, 1.0]
+                    else:
+                        w0 = [*m.x_of(r, u0), *u0]
+                        lbx, ubx = [-math.inf] * m.nx + [0.0, 0.0], [math.inf] * m.nx + [*m.u_max]
+                    sol = econ(x0=w0, p=r, lbx=lbx, ubx=ubx, lbg=0.0, ubg=0.0)
+                    w, f = np.array(sol["x"]).ravel(), float(sol["f"])
+                    if econ.stats()["success"] and np.all(np.isfinite(w)) and f < best_f - 1e-12:
+                        best_f, best_w = f, w
             if best_w is None:
                 # no start converged (not seen in practice): the steady state closest to r, not a wrong point
                 u = u_near

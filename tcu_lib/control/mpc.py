@@ -332,7 +332,10 @@ class MPC:
                 self._solver_warm = (CompiledSolver(self.ocp, tol=self.tol, warm=True) if dual_warm_start
                                      else None)
                 self.ocp.fast_outputs = compiled.outputs  # rollouts of the guesses, compiled
-        self._eq_solver = EquilibriumSolver(self.m, self.lam)
+        # the compiled NN-MPC keeps IPOPT out of its ticks: eq. (15) on CasADi's SQP (IPOPT's solutions, a
+        # seventh of the time; IPOPT only where it fails)
+        self._eq_solver = EquilibriumSolver(self.m, self.lam,
+                                            nlp_solver="sqp" if solver == "compiled" else "ipopt")
         self._eq_cache: OrderedDict[float, Equilibrium] = OrderedDict()
         self.reset()
 
