@@ -543,6 +543,46 @@ def test_multiple_shooting_warm_start_shifts_states_and_multipliers(nn, nn_state
     assert second.success and second.start == "shifted+dual" and second.iterations <= first.iterations
 
 
+@pytest.mark.parametrize(("which", "formulation"), [("nnarx", "lifted"), ("nnarx", "multiple_shooting"),
+                                                   ("linear", "lifted"), ("linear", "multiple_shooting")])
+def test_shift_moves_every_stage_one_step(which, formulation, lin, nn):
+    """OCP.shift on random vectors, checked block by block: every stage of the plan one step earlier, the
+    last stage the equilibrium (multipliers: repeated), the multiple-shooting x_0 the new state and its first
+    model row kept; every entry outside the shifted blocks (slacks, terminal rows) unchanged."""
+    from types import SimpleNamespace
+
+    model = lin if which == "linear" else nn
+    ocp = MPC(model, formulation=formulation).ocp
+    V, G = ocp.V, ocp.G
+    rng = np.random.default_rng(3)
+    prev = SimpleNamespace(w=rng.normal(size=V.n), lam_x=rng.normal(size=V.n), lam_g=rng.normal(size=G.n))
+    eq = SimpleNamespace(u=rng.uniform(size=2), y=float(rng.normal()), x=rng.normal(size=ocp.m.nx))
+    x0 = rng.normal(size=ocp.m.nx)
+    w, lam_x, lam_g = ocp.shift(prev, x0, eq)
+    for name in V.slices:
+        A, B, LA, LB = V.get(prev.w, name), V.get(w, name), V.get(prev.lam_x, name), V.get(lam_x, name)
+        if name in ("U", "Y", "X"):
+            k = 1 if name == "X" else 0  # x_0 is replaced by the new state (below)
+            np.testing.assert_array_equal(B[:, k:-1], A[:, k + 1:])
+            np.testing.assert_array_equal(B[:, -1], {"U": eq.u, "Y": [eq.y], "X": eq.x}[name])
+        else:
+            np.testing.assert_array_equal(B, A)
+        if name == "U":
+            np.testing.assert_array_equal(LB, np.column_stack([LA[:, 1:], LA[:, -1]]))
+        else:
+            np.testing.assert_array_equal(LB, LA)
+    if "X" in V.slices:
+        np.testing.assert_array_equal(V.get(w, "X")[:, 0], x0)
+    for name in G.slices:
+        A, B = G.get(prev.lam_g, name), G.get(lam_g, name)
+        if name == "dyn" and ("Y" in V.slices or "X" in V.slices):
+            k = 1 if "X" in V.slices else 0  # x_0 - x stays the first row block
+            np.testing.assert_array_equal(B[:, :k], A[:, :k])
+            np.testing.assert_array_equal(B, np.column_stack([A[:, :k], A[:, k + 1:], A[:, -1]]))
+        else:
+            np.testing.assert_array_equal(B, A)
+
+
 @pytest.mark.parametrize("which", ["linear", "nnarx"])
 def test_closed_loop_on_the_plant_stays_in_bounds(which, lin, nn):
     """Five minutes on the simulated TCU with a reference step; the loop never sees an exception."""

@@ -23,7 +23,7 @@ marks as absent (``b_c = 0``) gets the upper bound 0 (:attr:`PredictionModel.u_m
 
 from __future__ import annotations
 
-from collections.abc import Callable
+from collections.abc import Callable, Sequence
 from typing import TYPE_CHECKING
 
 import casadi as ca
@@ -62,6 +62,19 @@ class Blocks:
 
     def put(self, v: np.ndarray, name: str, value) -> None:
         v[self.slices[name]] = np.reshape(np.asarray(value, dtype=float), self.shapes[name]).ravel(order="F")
+
+
+def _shift_index(blocks: Blocks, names: Sequence[str], keep_first: bool = False) -> np.ndarray:
+    """Gather indices that move each of the blocks ``names`` of a flat vector one column to the left (column
+    j takes column j + 1; the last column keeps its own values; with ``keep_first`` the first column stays
+    too and the shift starts at the second); every other entry stays in place."""
+    idx = np.arange(blocks.n)
+    for name in names:
+        rows, cols = blocks.shapes[name]
+        o = blocks.slices[name].start
+        start = o + rows * (1 if keep_first else 0)
+        idx[start:o + rows * (cols - 1)] = idx[start + rows:o + rows * cols]
+    return idx
 
 
 class OCP:
@@ -152,6 +165,11 @@ class OCP:
         self.fast_outputs: Callable[[np.ndarray, np.ndarray], np.ndarray] | None = None
         if self.lifted and derivatives == "hand":
             self.options = {"jac_g": lifted_jacobian(m, self), "hess_lag": lifted_hessian(m, self)}
+        # gather indices of :meth:`shift` (each block one column to the left, its last column kept)
+        stages = [n for n in ("U", "Y", "X") if n in V.slices]
+        self._shift_w, self._shift_lam_x = _shift_index(V, stages), _shift_index(V, ["U"])
+        # the model rows: with states as variables, dyn = [x_0 - x, x_1 - f(x_0, u_0), ...] keeps its first
+        self._shift_lam_g = _shift_index(G, ["dyn"], keep_first="X" in V.slices)
 
     # -- vectors for nlpsol ---------------------------------------------------------------------------------
     def param(self, x0, r, x_eq, rho, w_cost) -> np.ndarray:
@@ -208,27 +226,17 @@ class OCP:
 
     def shift(self, prev: MPCSolution, x0: np.ndarray, eq: Equilibrium) -> tuple[np.ndarray, ...]:
         """The previous solution shifted by one step with the equilibrium appended (primal, multipliers)."""
-        V, G = self.V, self.G
+        V = self.V
         if prev.w is None or prev.lam_x is None or prev.lam_g is None:
             raise ValueError("OCP.shift: the previous solution holds no primal-dual point")
-        w, lam_x, lam_g = prev.w.copy(), prev.lam_x.copy(), prev.lam_g.copy()
-
-        def shift_cols(vec, blocks, name, last=None):
-            A = blocks.get(vec, name)
-            blocks.put(vec, name, np.column_stack([A[:, 1:], A[:, -1] if last is None else last]))
-
-        shift_cols(w, V, "U", eq.u)
-        shift_cols(lam_x, V, "U")
+        # every stage one step earlier (one gather per vector: blocks are column-major, one column per stage);
+        # the multipliers' last stage repeats, the plan's last stage is the equilibrium
+        w, lam_x, lam_g = prev.w[self._shift_w], prev.lam_x[self._shift_lam_x], prev.lam_g[self._shift_lam_g]
+        w[V.slices["U"]][-2:] = eq.u
         if "Y" in V.slices:
-            shift_cols(w, V, "Y", [eq.y])
-            shift_cols(lam_g, G, "dyn")
+            w[V.slices["Y"]][-1] = eq.y
         if "X" in V.slices:
-            shift_cols(w, V, "X", eq.x)
-            X = V.get(w, "X")
-            X[:, 0] = x0  # so that x_0 = x (16b) holds at the guess
-            V.put(w, "X", X)
-            # dyn = [x_0 - x, x_1 - f(x_0, u_0), ...]: shift the per-step blocks after the first
-            D = G.get(lam_g, "dyn")
-            D[:, 1:] = np.column_stack([D[:, 2:], D[:, -1]])
-            G.put(lam_g, "dyn", D)
+            X = w[V.slices["X"]]
+            X[-len(eq.x):] = eq.x
+            X[:len(x0)] = x0  # so that x_0 = x (16b) holds at the guess
         return w, lam_x, lam_g
