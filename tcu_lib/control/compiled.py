@@ -298,14 +298,14 @@ class CompiledSolver:
         su, ssp, ssm = self._su, self._ssp, self._ssm
         v["x0"][:] = p[:nx]
         r, rho, wc = float(p[nx]), float(p[2 * nx + 1]), float(p[2 * nx + 2])
-        soft = bool(np.all(ubx[ssp] > 0.0))
+        soft = bool((ubx[ssp] > 0.0).all())
         # IPOPT's gradient-based scaling of the objective at the initial point (nlp_scaling_max_gradient
         # 100; fixed variables left out): the solver runs on sigma * f, whose multipliers are sigma times
         # the problem's, with the same tolerance and barrier parameters as IPOPT's scaled problem
         Y0 = w0[self._sy]
         free_u = ubx[su] > lbx[su]
         grad = max(rho if soft else 0.0, wc * ocp.lam if free_u.any() else 0.0,
-                   float(np.max(2.0 * wc * np.abs(Y0[:Np - 1] - r), initial=0.0)))
+                   float((2.0 * wc * np.abs(Y0[:Np - 1] - r)).max(initial=0.0)))
         sigma = min(1.0, 100.0 / grad) if grad > 0.0 else 1.0
         v["scalars"][:] = (r, sigma * rho, sigma * wc, 1.0 if soft else 0.0)
         v["yeq"][:] = p[nx + 1:2 * nx + 1][ocp.soft]
@@ -335,7 +335,7 @@ class CompiledSolver:
         # the plan's outputs, terminal state and cost parts (OCP.evaluate), from the simulated outputs
         y = np.concatenate([[p[nx - 3]], Y])
         Um = U.reshape(Np, 2)
-        stage = float(np.sum((y[:Np] - r) ** 2) + ocp.lam * np.sum(Um))
+        stage = float(((y[:Np] - r) ** 2).sum() + ocp.lam * Um.sum())
         x_N = np.column_stack([Y[Np - N:], Um[Np - N:]]).ravel()
         status = STATUS.get(int(code), "unknown")
         self._stats = {"return_status": status, "success": code == 0, "iter_count": int(info[1]),
@@ -344,7 +344,7 @@ class CompiledSolver:
                        "obj_scale": sigma,
                        "t_wall_total": time.perf_counter() - t0}
         return {"x": w, "f": float(info[0]) / sigma, "lam_x": lam_x, "lam_g": lam_g, "y": y, "x_N": x_N,
-                "stage": stage, "penalty": float(rho * (np.sum(sp) + np.sum(sm)))}
+                "stage": stage, "penalty": float(rho * (sp.sum() + sm.sum()))}
 
     def stats(self) -> dict:
         """Statistics of the last call (IPOPT's keys where they exist)."""

@@ -337,6 +337,8 @@ class MPC:
         self._eq_solver = EquilibriumSolver(self.m, self.lam,
                                             nlp_solver="sqp" if solver == "compiled" else "ipopt")
         self._eq_cache: OrderedDict[float, Equilibrium] = OrderedDict()
+        #: the last bounds of the OCP: (hard, equilibrium, lbx, ubx); read, never written, by the solvers
+        self._bounds: tuple[bool, Equilibrium, np.ndarray, np.ndarray] | None = None
         self.reset()
 
     # -- state of the controller --------------------------------------------------------------------------
@@ -429,7 +431,7 @@ class MPC:
         hard = terminal == "hard"
         r = float(r)
 
-        if not (np.all(np.isfinite(x)) and math.isfinite(r)):
+        if not (np.isfinite(x).all() and math.isfinite(r)):
             return self._failed("nonfinite_state", t0, x, r, terminal, None)
         eq = self.equilibrium(r) if x_eq is None else x_eq
         # the model and the first stage cost at the current state with the target input: a NaN or an
@@ -446,7 +448,9 @@ class MPC:
 
         ocp = self.ocp
         p = ocp.param(x, r, eq.x, rho, cost_weight)
-        lbx, ubx = ocp.bounds(hard, eq)
+        if self._bounds is None or self._bounds[0] != hard or self._bounds[1] is not eq:
+            self._bounds = (hard, eq, *ocp.bounds(hard, eq))  # the same on every tick of one target
+        lbx, ubx = self._bounds[2], self._bounds[3]
         # an attempt: (label, solver, primal guess, multipliers of the bounds and of the constraints or None)
         Attempt = tuple[str, Any, np.ndarray, np.ndarray | None, np.ndarray | None]
 
@@ -552,7 +556,7 @@ class MPC:
         if sol is not None:
             w = np.array(sol["x"]).ravel()
             lam_x, lam_g = np.array(sol["lam_x"]).ravel(), np.array(sol["lam_g"]).ravel()
-            if np.all(np.isfinite(w)):
+            if np.isfinite(w).all():
                 U = V.get(w, "U").T.copy()
                 if "stage" in sol:  # the compiled solver returns the plan's outputs and costs itself
                     y, xN, stage, pen = sol["y"], sol["x_N"], float(sol["stage"]), float(sol["penalty"])
@@ -561,11 +565,12 @@ class MPC:
                     y, xN = np.array(y_).ravel(), np.array(x_N).ravel()
                     stage, pen = float(stage_), float(pen_)
                 viol = float(np.max(np.abs(xN - eq.x)))
-            if np.all(np.isfinite(lam_g)):
+            if np.isfinite(lam_g).all():
                 lam = lam_g[G.slices["term"]]
                 lam = lam if len(lam) == len(self.ocp.soft) else lam[self.ocp.soft]  # the softened rows
                 lam_term = float(np.max(np.abs(lam), initial=0.0))
-            finite = (all(np.all(np.isfinite(v)) for v in (w, lam_x, lam_g, U, y, xN))
+            # one test of every entry (a tick's solve is ~1 ms; six separate tests cost 20 us of it)
+            finite = (bool(np.isfinite(np.concatenate([w, lam_x, lam_g, U.ravel(), y, xN])).all())
                       and math.isfinite(stage + viol))
             if ok and not finite:
                 status, ok = "nonfinite_solution", False
