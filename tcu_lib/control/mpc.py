@@ -201,7 +201,9 @@ class MPC:
         A warm compiled solve that fails (a stalled warm start) is repeated from the same plan with cold
         multipliers, a cold one that fails with IPOPT from the same guess, before any fallback.
         ``max_iter``, ``max_wall_time`` and ``ipopt_options`` apply to IPOPT; the compiled solver stops after
-        :data:`tcu_lib.control.compiled.MAX_ITER` iterations, with the same ``tol``.
+        :data:`tcu_lib.control.compiled.MAX_ITER` iterations, with the same ``tol``. With it the equilibrium
+        of eq. (15) is solved by CasADi's SQP method (``EquilibriumSolver(nlp_solver="sqp")``: IPOPT's
+        solutions, a seventh of the time), so that no tick waits for IPOPT unless a solve fails.
     strict : bool, optional
         Re-raise programming errors from :meth:`step` instead of falling back (:mod:`tcu_lib.events`);
         default the environment's ``TCU_STRICT``.
