@@ -296,6 +296,23 @@ def test_cpu_flags_read_avx2_from_cpuinfo(monkeypatch):
     assert compiled.cpu_flags("flags : avx2\n") == ()
 
 
+def test_the_cache_key_names_the_compiler(tmp_path, monkeypatch):
+    """Another compiler (here a wrapper script that reports another version) builds its own library: the
+    name of the cached file changes with the compiler's --version line, not only with source and flags."""
+    gcc = compiled.compiler()
+    first = compiled.library_path()
+    identity = compiled.compiler_identity(gcc)
+    assert identity.startswith(f"{gcc}: ") and identity.endswith("(exit 0)")
+    other = tmp_path / "othercc"
+    other.write_text(f'#!/bin/sh\n[ "$1" = --version ] && echo "othercc 99.1" && exit 0\nexec {gcc} "$@"\n')
+    other.chmod(0o755)
+    monkeypatch.setenv("CC", str(other))
+    assert compiled.compiler_identity(str(other)).startswith(f"{other}: othercc 99.1")
+    assert compiled.library_path() != first and compiled.library_path().parent == first.parent
+    monkeypatch.setenv("CC", gcc)
+    assert compiled.library_path() == first
+
+
 def test_nonfinite_state_and_model_output_are_refused_before_the_solver(pair):
     """A NaN in the state, and a finite but absurd state whose stage cost overflows (the compiled rollout's
     check, as the IPOPT path's): no solve is made."""

@@ -57,13 +57,14 @@ Build: ``gcc -O3 -fPIC -shared -ffp-contract=off -std=c99``, plus ``-mavx2`` on 
 multiply-adds and no reassociation, so the results do not depend on the CPU's instruction set: builds with
 ``-O2``, ``-O3``, ``-O3 -mavx2`` and ``-O3 -march=native`` gave identical bytes on the benchmark's solves,
 and ``tests/test_compiled.py`` compares the builds with and without AVX2), into ``build/cache/`` under a
-name made of the hash of the source and the flags; written to a temporary file and renamed, so concurrent
-test workers never load a half-written library.
+name made of the hash of the source, the flags and the compiler (its ``--version`` line); written to a
+temporary file and renamed, so concurrent test workers never load a half-written library.
 """
 
 from __future__ import annotations
 
 import ctypes
+import functools
 import hashlib
 import os
 import platform
@@ -126,10 +127,20 @@ def compiler() -> str:
     return path
 
 
+@functools.cache
+def compiler_identity(path: str) -> str:
+    """The first line of ``<compiler> --version`` (name and version; part of the cache key, so that another
+    compiler, or an upgraded one, builds its own library)."""
+    res = subprocess.run([path, "--version"], capture_output=True, text=True, check=False)
+    lines = res.stdout.strip().splitlines()
+    return f"{path}: {lines[0] if lines else ''} (exit {res.returncode})"
+
+
 def library_path() -> Path:
-    """Where the compiled solver lives: ``<cache>/nnarx_ip-<hash of source, flags, machine>.so``."""
+    """Where the compiled solver lives: ``<cache>/nnarx_ip-<hash of source, flags, machine, compiler>.so``."""
     cache = Path(os.environ.get("TCU_CACHE_DIR", "") or CACHE)
-    key = hashlib.sha256(SOURCE.read_bytes() + " ".join(CFLAGS).encode() + platform.machine().encode())
+    key = hashlib.sha256(SOURCE.read_bytes() + " ".join(CFLAGS).encode() + platform.machine().encode()
+                         + compiler_identity(compiler()).encode())
     return cache / f"nnarx_ip-{key.hexdigest()[:16]}.so"
 
 
