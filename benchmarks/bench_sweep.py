@@ -1,10 +1,10 @@
 """Scaling and overhead of the sweep runner (tcu_lib.study.sweep) on a local Dask cluster.
 
-Run: ``.venv/bin/python benchmarks/bench_sweep.py`` (about 2 minutes). Prints one table; writes only to a
+Run: ``.venv/bin/python benchmarks/bench_sweep.py`` (about a minute). Prints one table; writes only to a
 temporary cache folder.
 
-* scaling: the same cold sweep (NN-MPC and PI runs of the quick 14-minute study profile with the committed
-  models) on 1 and on 2 worker processes; the speed-up is against 1 worker, in this process (target >= 1.7x
+* scaling: the same cold sweep (NN-MPC runs of the quick 14-minute study profile with the committed model,
+  on the sweep's solver, :data:`tcu_lib.study.sensitivity.SWEEP_SOLVERS`) on 1 and on 2 worker processes; the speed-up is against 1 worker, in this process (target >= 1.7x
   on 2 cores);
 * overhead per run: a cold sweep of short PI runs on 1 worker against the same runs called directly in this
   process (:func:`~tcu_lib.study.config.run_config`); the difference per run is what the runner adds
@@ -23,13 +23,15 @@ from pathlib import Path
 from tcu_lib import paths
 from tcu_lib.study import config as cf
 from tcu_lib.study import sweep
+from tcu_lib.study.sensitivity import SWEEP_SOLVERS
 
 
 def configs(n_nn: int, n_pi: int) -> tuple[list[cf.ExperimentConfig], dict[str, str]]:
     text = (paths.MODELS / "nnarx.json").read_text()
     nn = cf.model_hash(text)
     q = cf.Profile(quick=True)
-    runs = [cf.ExperimentConfig("NN-MPC", model=nn, profile=q, seed=100 + i) for i in range(n_nn)]
+    runs = [cf.ExperimentConfig("NN-MPC", model=nn, profile=q, seed=100 + i, solver=SWEEP_SOLVERS["NN-MPC"])
+            for i in range(n_nn)]
     runs += [cf.ExperimentConfig("PI", Kp=0.4, Ki=0.002, profile=q, seed=200 + i) for i in range(n_pi)]
     return runs, {nn: text}
 
@@ -51,7 +53,7 @@ def timed_sweep(runs, texts, workers: int) -> tuple[float, float, float]:
 
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    ap.add_argument("--runs", type=int, default=16, help="NN-MPC runs of the scaling sweep")
+    ap.add_argument("--runs", type=int, default=48, help="NN-MPC runs of the scaling sweep")
     ap.add_argument("--short", type=int, default=40, help="PI runs of the overhead sweep")
     args = ap.parse_args()
 
