@@ -4,8 +4,8 @@ Run: ``.venv/bin/python benchmarks/bench_sweep.py`` (about a minute). Prints one
 temporary cache folder.
 
 * scaling: the same cold sweep (NN-MPC runs of the quick 14-minute study profile with the committed model,
-  on the sweep's solver, :data:`tcu_lib.study.sensitivity.SWEEP_SOLVERS`) on 1 and on 2 worker processes; the speed-up is against 1 worker, in this process (target >= 1.7x
-  on 2 cores);
+  on the sweep's solver, :data:`tcu_lib.study.sensitivity.SWEEP_SOLVERS`) on 1 and on 2 worker processes;
+  the speed-up is against 1 worker, in this process (target >= 1.7x on 2 cores);
 * overhead per run: a cold sweep of short PI runs on 1 worker against the same runs called directly in this
   process (:func:`~tcu_lib.study.config.run_config`); the difference per run is what the runner adds
   (scheduling, transfer of the row and the parquet log, the atomic writes; target <= 50 ms). Cluster start-up
