@@ -59,6 +59,11 @@ PROFILES = ("study", "random_steps")
 CONTROLLER_SOLVERS = {"PI": ("",), "NN-MPC": SOLVERS, "linear": ("ipopt", *QP_SOLVERS)}
 
 
+def solver_kind(controller: str) -> str:
+    """The key of :data:`CONTROLLER_SOLVERS` for a controller of :data:`CONTROLLERS`."""
+    return controller if controller in ("PI", "NN-MPC") else "linear"
+
+
 @dataclass(frozen=True)
 class Profile:
     """A reference profile by name and parameters.
@@ -175,7 +180,7 @@ class ExperimentConfig:
             raise ValueError(f"ExperimentConfig: delay_s must be an int >= 0 [s] or None, got "
                              f"{self.delay_s!r}")
         object.__setattr__(self, "delay_s", delay)
-        kind = "PI" if pi else ("NN-MPC" if self.controller == "NN-MPC" else "linear")
+        kind = solver_kind(self.controller)
         solver = self.solver if self.solver is not None else CONTROLLER_SOLVERS[kind][0]
         if solver not in CONTROLLER_SOLVERS[kind]:
             raise ValueError(f"ExperimentConfig: solver of controller {self.controller!r} must be one of "
@@ -256,10 +261,11 @@ def make_controller(config: ExperimentConfig, model_text: str = "") -> Controlle
         raise ValueError(f"run_config: controller {config.controller!r} needs "
                          f"{'a linear model' if linear else 'an NNARX'}, model {config.model[:12]} is a "
                          f"{type(model).__name__}")
+    assert config.solver is not None  # __post_init__ resolves None to the controller's default
     if linear:
         qp = None if config.solver == "ipopt" else config.solver
         return MPC(model, horizon=config.horizon, lam=config.lam, qp_solver=qp)
-    return MPC(model, horizon=config.horizon, lam=config.lam, solver=config.solver or "ipopt")
+    return MPC(model, horizon=config.horizon, lam=config.lam, solver=config.solver)
 
 
 def run_config(config: ExperimentConfig, model_text: str = "") -> tuple[dict[str, Any], pd.DataFrame]:

@@ -30,7 +30,7 @@ import pandas as pd
 
 from ..settings import LAMBDA
 from . import experiments as ex
-from .config import ExperimentConfig, Profile, model_hash
+from .config import ExperimentConfig, Profile, model_hash, solver_kind
 from .identify import Condition
 
 #: The paper's PI costs (Table 1): its tracking/energy ratio implies the size of its steps.
@@ -46,7 +46,8 @@ MAP_PROFILE = Profile(name="random_steps", duration_s=2160.0, first_hold_s=300.0
 #: lambda of the tracking-energy front (eq. (14)).
 FRONT_LAMBDAS = (0.0, 5.0, 10.0, 20.0, 50.0, 100.0, 200.0)
 #: Solvers of the sweep's MPC runs (``ExperimentConfig.solver``): the compiled interior-point solver of the
-#: NN-MPC and qpOASES for the linear MPC, which make a 56-minute run 3.7x and 2.1x faster than IPOPT. They
+#: NN-MPC and qpOASES for the linear MPC, which made a 56-minute run 3.7x and 2.1x faster than IPOPT (by hand,
+#: 2026-12-22; benchmarks/bench_mpc.py times the solvers per tick). They
 #: solve the same problems; on the nonconvex NN-MPC problem they can stop in other local optima on some ticks,
 #: which moves a run's total by a few hundredths either way (README, notebook 07). ``{"NN-MPC": "ipopt",
 #: "linear": "ipopt"}`` runs the sweep on the study's default solver.
@@ -114,7 +115,7 @@ class ModelSet:
 
 def _mpc(controller: str, models: ModelSet, entry: Mapping[str, Any], **kw) -> ExperimentConfig:
     role = {"NN-MPC": "nnarx", ex.LINEAR_MLE: "linear", ex.LINEAR_ALS: "deployed"}[controller]
-    solver = models.solvers["NN-MPC" if controller == "NN-MPC" else "linear"]
+    solver = models.solvers[solver_kind(controller)]
     return ExperimentConfig(controller, model=entry[role], solver=solver, **kw)
 
 
