@@ -15,7 +15,10 @@ Everything is measured in this process, the chosen formulation and the paper-lik
 * rows: ``lifted`` (the default: lifted NNARX / condensed linear, hand-written derivatives, dual warm start,
   second guess after a target change, and for the NNARX the start heading for the target), ``lifted, compiled
   solver`` (the same problem and starts on :mod:`tcu_lib.control.compiled` instead of IPOPT; compared with the
-  IPOPT row by the inputs at every second and the closed-loop costs), ``lifted, single
+  IPOPT row by the inputs at every second and the closed-loop costs; on two or more CPUs the starts known in
+  advance run at once on threads, ``MPC(parallel_starts=None)``), ``lifted, compiled, sequential starts``
+  (the same without the threads: the same plans, so the price of running the starts one after the
+  other), ``lifted, single
   start`` (without that start: the price of the multi-start), ``lifted, CasADi derivatives`` (the same problem
   with CasADi's own automatic derivatives instead of :mod:`tcu_lib.control.lifted`), ``lifted, primal warm
   start`` (ablation), ``multiple shooting (paper-like)``: every state a variable, CasADi's own SX derivatives,
@@ -69,6 +72,7 @@ LINEAR = LinearModel(a=0.4, b_h=0.7, b_c=-2.0, Q=np.diag([1e-3, 1e-3]), R=0.01)
 CONFIGS = {  # row label -> MPC keyword arguments
     "lifted (chosen)": {},
     "lifted, compiled solver": {"solver": "compiled"},
+    "lifted, compiled, sequential starts": {"solver": "compiled", "parallel_starts": False},
     "lifted, single start": {"multi_start": False},
     "lifted, CasADi derivatives": {"derivatives": "casadi"},
     "lifted, primal warm start": {"dual_warm_start": False},
@@ -77,8 +81,8 @@ CONFIGS = {  # row label -> MPC keyword arguments
 }
 CONFIGS.update({"QP, hpipm": {"qp_solver": "hpipm"}, "QP, qpOASES": {"qp_solver": "qpoases"}})
 #: Rows timed for the NN-MPC only (the linear MPC's problem is a convex QP with constant derivatives).
-NN_ONLY = ("lifted, compiled solver", "lifted, single start", "lifted, CasADi derivatives",
-           "lifted, primal warm start")
+NN_ONLY = ("lifted, compiled solver", "lifted, compiled, sequential starts", "lifted, single start",
+           "lifted, CasADi derivatives", "lifted, primal warm start")
 #: Rows for the linear MPC only (its problem is a QP; the NNARX's is not).
 LINEAR_ONLY = ("QP, hpipm", "QP, qpOASES")
 #: Row of the peer toolbox (benchmarks/dompc_peer.py).
@@ -212,6 +216,12 @@ def main() -> None:
           f"inputs within {du_x:.1e} of IPOPT's at every second, costs within {100 * cost_x:.4f} %; the "
           f"whole closed loop {nn_x['loop_s']:.2f} s against {nn_c['loop_s']:.2f} s ({per_56:.2f} s per 56 "
           f"minutes of Table 1's experiment)")
+    nn_s = pick("NN-MPC", "lifted, compiled, sequential starts")
+    print(f"parallel starts (compiled solver): sequential / parallel median "
+          f"{nn_s['median'] / nn_x['median']:.2f}x, p90 {nn_s['p90'] / nn_x['p90']:.2f}x, p99 "
+          f"{nn_s['p99'] / nn_x['p99']:.2f}x, max {nn_s['max'] / nn_x['max']:.2f}x; inputs identical: "
+          f"{bool(np.array_equal(nn_s['u'], nn_x['u']))} "
+          f"(the loop's input delay is the measured tick, so a faster tick may move a pulse)")
     nn_1 = pick("NN-MPC", "lifted, single start")
     print(f"price of the start heading for the target (NN-MPC): median "
           f"{nn_c['median'] / nn_1['median']:.2f}x, p90 {nn_c['p90'] / nn_1['p90']:.2f}x, "

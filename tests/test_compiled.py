@@ -15,6 +15,7 @@ from tcu_lib import paths
 from tcu_lib.control import MPC, compiled, largest_feasible_step
 from tcu_lib.control.compiled import CompiledSolver
 from tcu_lib.control.ocp import OCP
+from tcu_lib.control.starts import ParallelStarts
 from tcu_lib.loop.references import BENCHMARK_STEPS
 from tcu_lib.loop.simulate import run_closed_loop
 from tcu_lib.models.linear import LinearModel
@@ -371,3 +372,90 @@ def test_errors_name_the_parameter(nn, tmp_path, monkeypatch):
     monkeypatch.setenv("CC", "no-such-compiler-here")
     with pytest.raises(RuntimeError, match="needs a C compiler: 'no-such-compiler-here' was not found"):
         compiled.build(force=True)
+
+
+def _target_change(nn, seed: int):
+    """(x, r, x1, r1): a state and reference, and the next tick's state after a change of the reference."""
+    x, r = next(_cases(nn, 1, seed=seed))
+    mpc = MPC(nn, solver="compiled", parallel_starts=False)
+    first = mpc.solve(x, r)
+    x1 = np.array(mpc.m.f(x, first.u0)).ravel()
+    return x, r, x1, float(np.clip(r + (6.0 if r < 50.0 else -6.0), 32.0, 75.0))
+
+
+@pytest.mark.parametrize("seed", [0, 3, 7])
+def test_parallel_starts_choose_what_the_sequential_starts_choose(nn, seed):
+    """At the first tick (cold guess, plan toward the target) and after a target change (shifted plan, cold
+    guess, plan toward the target) the starts run at once on the solver's copies; the MPC takes them in
+    its own order, so plan, starts and iterations are those of the starts one after the other, to the bit.
+    The copies did the solving (their statistics are filled), not the MPC's own cold solver."""
+    x, r, x1, r1 = _target_change(nn, seed)
+    seq = MPC(nn, solver="compiled", parallel_starts=False)
+    par = MPC(nn, solver="compiled", parallel_starts=True)
+    for xk, rk, starts in ((x, r, ("cold", "toward_target")), (x1, r1, ("shifted", "cold", "toward_target"))):
+        a, b = seq.solve(xk, rk), par.solve(xk, rk)
+        assert a.starts == b.starts == starts
+        assert a.u_plan.tobytes() == b.u_plan.tobytes() and a.w.tobytes() == b.w.tobytes()
+        assert a.iterations == b.iterations and a.start == b.start
+    assert all(s.stats()["iter_count"] > 0 for s in par._parallel._solvers)
+    assert par._solver_cold.stats() == {}  # never called: the guesses' rollouts use its outputs() only
+    assert par._parallel._pending == []  # every start has returned before solve() does
+
+
+def test_parallel_starts_keep_the_closed_loop_bytes(nn):
+    """600 s of the benchmark's closed loop (first tick, two target changes) with and without parallel
+    starts: the same log to the bit, apart from the measured times."""
+    logs = [run_closed_loop(TCUPlant(seed=1, T0=40.0), MPC(nn, solver="compiled", parallel_starts=par),
+                            BENCHMARK_STEPS, 600) for par in (False, True)]
+    cols = [c for c in logs[0].columns if c not in ("solve_time", "ipopt_time")]
+    assert logs[0][cols].equals(logs[1][cols])
+
+
+def test_parallel_starts_fail_over_to_ipopt_in_order(nn):
+    """Every compiled start fails (iteration limit 1 on all copies): each is solved again by IPOPT from its
+    own guess right after it, as without parallel starts, and the same plan wins."""
+    x, r, x1, r1 = _target_change(nn, 1)
+    seq = MPC(nn, solver="compiled", parallel_starts=False)
+    par = MPC(nn, solver="compiled", parallel_starts=True)
+    seq.solve(x, r)
+    par.solve(x, r)
+    seq._solver_cold.opts[1] = 1.0
+    for s in par._parallel._solvers:
+        s.opts[1] = 1.0
+    a, b = seq.solve(x1, r1), par.solve(x1, r1)
+    want = ("shifted", "shifted/ipopt", "cold", "cold/ipopt", "toward_target", "toward_target/ipopt")
+    assert a.starts == b.starts == want
+    assert a.u_plan.tobytes() == b.u_plan.tobytes()
+
+
+def test_parallel_starts_left_unused_have_returned(nn):
+    """With no time left after the first start (max_wall_time 1e-9 s) the other starts are not taken, as
+    without parallel starts; their solves have still returned when solve() does (the copies are free for
+    the next tick)."""
+    x, r, x1, r1 = _target_change(nn, 2)
+    sols = []
+    for par in (False, True):
+        mpc = MPC(nn, solver="compiled", parallel_starts=par, max_wall_time=1e-9)
+        mpc.solve(x, r)
+        sols.append(mpc.solve(x1, r1))
+        if par:
+            assert mpc._parallel._pending == []
+            assert all(s.stats()["iter_count"] > 0 for s in mpc._parallel._solvers)
+    assert sols[0].starts == sols[1].starts == ("shifted",)
+    assert sols[0].u_plan.tobytes() == sols[1].u_plan.tobytes()
+
+
+def test_parallel_starts_errors_name_the_parameter(nn):
+    with pytest.raises(ValueError, match=r"MPC: parallel_starts needs solver='compiled'"):
+        MPC(nn, parallel_starts=True)
+    with pytest.raises(ValueError, match=r"MPC: parallel_starts must be True, False or None, got 'yes'"):
+        MPC(nn, solver="compiled", parallel_starts="yes")  # type: ignore[arg-type]
+    ocp = MPC(nn).ocp
+    with pytest.raises(ValueError, match=r"ParallelStarts: width must be an integer >= 2, got 1"):
+        ParallelStarts(lambda: CompiledSolver(ocp), width=1)
+    pool = ParallelStarts(lambda: CompiledSolver(ocp), width=2)
+    with pytest.raises(ValueError, match=r"at most 2 starts with unique labels, got \['a', 'a'\]"):
+        pool.run([("a", {}), ("a", {})])
+    with pytest.raises(ValueError, match=r"at most 2 starts with unique labels, got \['a', 'b', 'c'\]"):
+        pool.run([("a", {}), ("b", {}), ("c", {})])
+    pool.close()

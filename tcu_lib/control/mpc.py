@@ -124,7 +124,7 @@ from .prediction import PredictionModel
 from .qp import qp_solver as build_qp_solver
 from .qp import qp_status
 from .solution import TERMINAL_TOL, MPCSolution
-from .starts import toward_target
+from .starts import ParallelStarts, available_cpus, toward_target
 
 #: NLP solvers of the lifted NNARX problem (:mod:`tcu_lib.control.compiled`).
 SOLVERS = ("ipopt", "compiled")
@@ -204,6 +204,11 @@ class MPC:
         :data:`tcu_lib.control.compiled.MAX_ITER` iterations, with the same ``tol``. With it the equilibrium
         of eq. (15) is solved by CasADi's SQP method (``EquilibriumSolver(nlp_solver="sqp")``: IPOPT's
         solutions, a seventh of the time), so that no tick waits for IPOPT unless a solve fails.
+    parallel_starts : bool, optional
+        With ``solver="compiled"``: solve the starts known in advance (after a target change and at the first
+        tick: the shifted plan, the equilibrium guess, the plan toward the target) at once on threads
+        (:class:`~tcu_lib.control.starts.ParallelStarts`). The chosen plan is the same as one after the
+        other; only the tick is shorter. Default: on when the process may use two CPUs or more.
     strict : bool, optional
         Re-raise programming errors from :meth:`step` instead of falling back (:mod:`tcu_lib.events`);
         default the environment's ``TCU_STRICT``.
@@ -248,7 +253,7 @@ class MPC:
                  max_wall_time: float = 2.5,
                  tol: float = 1e-8, r_range: tuple[float, float] | None = None,
                  derivatives: str = "hand", qp_solver: str | None = None, ipopt_options: dict | None = None,
-                 solver: str = "ipopt", strict: bool | None = None):
+                 solver: str = "ipopt", parallel_starts: bool | None = None, strict: bool | None = None):
         self.m = PredictionModel(model)
         self.model = model
         if not isinstance(horizon, int | np.integer) or isinstance(horizon, bool) or horizon < 1:
@@ -334,6 +339,15 @@ class MPC:
                 self._solver_warm = (CompiledSolver(self.ocp, tol=self.tol, warm=True) if dual_warm_start
                                      else None)
                 self.ocp.fast_outputs = compiled.outputs  # rollouts of the guesses, compiled
+        if parallel_starts is None:
+            parallel_starts = solver == "compiled" and available_cpus() >= 2
+        if not isinstance(parallel_starts, bool | np.bool_):
+            raise ValueError(f"MPC: parallel_starts must be True, False or None, got {parallel_starts!r}")
+        if parallel_starts and solver != "compiled":
+            raise ValueError("MPC: parallel_starts needs solver='compiled' (the starts run on copies of "
+                             "the compiled solver)")
+        self._parallel = (ParallelStarts(lambda: CompiledSolver(self.ocp, tol=self.tol, warm=False))
+                          if parallel_starts else None)
         # the compiled NN-MPC keeps IPOPT out of its ticks: eq. (15) on CasADi's SQP (IPOPT's solutions, a
         # seventh of the time; IPOPT only where it fails)
         self._eq_solver = EquilibriumSolver(self.m, self.lam,
@@ -488,16 +502,30 @@ class MPC:
         tried: list[str] = []
         reached: list[str] = []  # starts whose solution meets the terminal equality
         headed = not (own_starts and self.multi_start)
+
+        def arguments(w0, lx0, lg0) -> dict[str, Any]:
+            args: dict[str, Any] = {"x0": w0, "p": p, "lbx": lbx, "ubx": ubx, "lbg": 0.0, "ubg": 0.0}
+            if lx0 is not None:
+                args.update(lam_x0=lx0, lam_g0=lg0)
+            return args
+
+        # after a target change (and at the first tick) the starts are known in advance and independent:
+        # solved at once on the compiled solver's copies, their results taken below in the same order
+        head = heading() if not headed and target_changed and self._parallel is not None else None
+        first = [a for a in attempts + ([head] if head is not None else []) if a[1] is self._solver_cold]
+        prefetched = (self._parallel.run([(a[0], arguments(*a[2:])) for a in first])
+                      if self._parallel is not None and len(first) > 1 else {})
         while attempts:
             if n_solves and time.perf_counter() - t0 > 0.5 * self.max_wall_time:
                 break  # no time left for a second guess
             label, solver, w0, lx0, lg0 = attempts.pop(0)
-            args: dict[str, Any] = {"x0": w0, "p": p, "lbx": lbx, "ubx": ubx, "lbg": 0.0, "ubg": 0.0}
-            if lx0 is not None:
-                args.update(lam_x0=lx0, lam_g0=lg0)
+            future = prefetched.pop(label, None) if solver is self._solver_cold else None
             try:
-                sol = solver(**args)
-                stats = solver.stats()
+                if future is not None:
+                    sol, stats = future.result()
+                else:
+                    sol = solver(**arguments(w0, lx0, lg0))
+                    stats = solver.stats()
                 if self.qp_solver is not None:
                     status, iters = qp_status(stats)
                 else:
@@ -525,7 +553,9 @@ class MPC:
             if not attempts and not headed and (target_changed or not best.success or best.terminal_relaxed):
                 # nonconvex NNARX problem: also start from a plan heading for the target at full power
                 headed = True
-                attempts.append(heading())
+                attempts.append(head if head is not None else heading())
+        if self._parallel is not None:
+            self._parallel.wait()  # a start left unused (no time left) has returned before the next tick
         assert best is not None  # the first attempt always runs
         best.iterations, best.n_solves = total_iter, n_solves
         best.starts, best.reached_by = tuple(tried), tuple(reached)

@@ -7,9 +7,21 @@ constraint then reports success with a terminal violation of several kelvin (a *
 the output toward the target at the actuator limit starts IPOPT on the other side of that hump.
 :func:`toward_target` builds it from the model's own rollout: full heat (or full cooling) until the
 predicted output reaches the target, then the equilibrium input.
+
+The starts of one tick are independent problems; after a change of the target there are three (the shifted
+plan, the equilibrium guess, the plan toward the target), each a cold solve of 20-40 iterations, and those
+ticks are the slowest of a closed loop. :class:`ParallelStarts` solves them at once on threads, each on its
+own copy of the compiled solver (:mod:`tcu_lib.control.compiled` calls its C code through ``ctypes``, which
+releases Python's lock meanwhile); the MPC then takes their results in its own order, so the chosen plan is
+the one the starts one after the other would give.
 """
 
 from __future__ import annotations
+
+import os
+from collections.abc import Callable, Sequence
+from concurrent.futures import Future, ThreadPoolExecutor
+from typing import Any
 
 import numpy as np
 
@@ -48,3 +60,58 @@ def toward_target(ocp: OCP, m: PredictionModel, x: np.ndarray, eq: Equilibrium) 
     k = int(reached[0]) + 1 if reached.size else Np  # u_0 .. u_{k-1} at full power bring y_k to the target
     U[k:] = eq.u
     return U
+
+
+def available_cpus() -> int:
+    """CPUs this process may run on (its affinity mask where the system has one)."""
+    if hasattr(os, "sched_getaffinity"):
+        return len(os.sched_getaffinity(0))
+    return os.cpu_count() or 1
+
+
+class ParallelStarts:
+    """Independent first solves of one tick on threads: ``run`` submits them, each on its own solver made by
+    ``make_solver`` (kept for the life of the pool), and returns one future per label of ``(solution,
+    stats)``.
+
+    Parameters
+    ----------
+    make_solver : callable
+        Builds one solver called like CasADi's ``nlpsol`` (``solver(**args)``, ``solver.stats()``) whose
+        call releases Python's lock (the compiled solver).
+    width : int
+        The most starts solved at once (threads and solver copies).
+    """
+
+    def __init__(self, make_solver: Callable[[], Any], width: int = 3):
+        if not (isinstance(width, int) and width >= 2):
+            raise ValueError(f"ParallelStarts: width must be an integer >= 2, got {width!r}")
+        self.width = width
+        self._solvers = [make_solver() for _ in range(width)]
+        self._pool = ThreadPoolExecutor(max_workers=width, thread_name_prefix="mpc-start")
+        self._pending: list[Future] = []
+
+    @staticmethod
+    def _solve(solver: Any, args: dict) -> tuple[dict, dict]:
+        return solver(**args), solver.stats()
+
+    def run(self, starts: Sequence[tuple[str, dict]]) -> dict[str, Future]:
+        """Submit ``(label, nlpsol arguments)`` pairs (at most :attr:`width`, unique labels)."""
+        if len(starts) > self.width or len({label for label, _ in starts}) != len(starts):
+            raise ValueError(f"ParallelStarts.run: at most {self.width} starts with unique labels, got "
+                             f"{[label for label, _ in starts]}")
+        self.wait()  # a solver copy is never used by two solves at once
+        futures = {label: self._pool.submit(self._solve, solver, args)
+                   for (label, args), solver in zip(starts, self._solvers[:len(starts)], strict=True)}
+        self._pending = list(futures.values())
+        return futures
+
+    def wait(self) -> None:
+        """Block until every submitted solve has returned (also those whose result nobody took)."""
+        for f in self._pending:
+            f.exception()
+        self._pending = []
+
+    def close(self) -> None:
+        self.wait()
+        self._pool.shutdown(wait=True)

@@ -1,0 +1,209 @@
+"""The linear MPC's QP (eq. 16 with eq. 4) on every QP solver of CasADi's ``conic`` interface.
+
+Why the linear MPC's tick stays near a millisecond: this benchmark times the QP alone, with the problem's
+constant matrices built once and handed to the solver directly, which is the least any route through CasADi
+can cost. Problems: the 400 ticks of ``bench_mpc.py``'s linear closed loop (its model, plant seed 1,
+reference, on ``MPC(qp_solver="qpoases")``), each (state, reference, equilibrium) recorded and solved again
+here in the loop's order, so that a solver that hot-starts from the previous problem does so as in the loop.
+
+Rows, all in this process:
+
+* ``MPC path (qpsol, qpOASES)``: the baseline, the call ``MPC(qp_solver="qpoases")`` makes each tick
+  (CasADi's ``qpsol`` of the NLP: the matrices evaluated from the NLP's expressions every call);
+* ``condensed, <solver>``: the same condensed QP in the 60 inputs and 4 terminal slacks, with H and A
+  evaluated once (H is constant; only the gradient and the terminal rows' bounds depend on the tick):
+  qpOASES (active set, hot start), hpipm (interior point, dense), DAQP (dual active set; H is only
+  semidefinite, rank 30 in 60 inputs, so DAQP needs its proximal iterations, ``eps_prox`` 1e-4), OSQP and
+  PROXQP (first-order / proximal; tolerances 1e-9);
+* ``stagewise, hpipm``: the problem with the states as variables in HPIPM's stage order
+  ``[x_0, u_0, x_1, u_1, ..., x_Np]`` (slacks as extra inputs of the last stage, the terminal rows as that
+  stage's constraints), so that HPIPM's Riccati recursion exploits the horizon's structure.
+
+Columns: median / p90 / max time per solve [ms], solves reported successful, and the largest deviation of
+eq. (16)'s objective (stage cost plus l1 penalty, evaluated by ``OCP.evaluate`` at the returned plan)
+relative to IPOPT's at tol 1e-10 from the same problem.
+
+Run: ``.venv/bin/python benchmarks/bench_qp.py [--quick]`` (about a minute; ``--quick``: the first 100 ticks).
+Prints a Markdown table and the ratios against the baseline row; writes nothing.
+"""
+
+from __future__ import annotations
+
+import argparse
+import time
+
+import casadi as ca
+import numpy as np
+from bench_mpc import LINEAR, REFERENCE
+
+from tcu_lib.control import MPC
+from tcu_lib.control.cost import stage_cost
+from tcu_lib.control.qp import quiet_stdout
+from tcu_lib.loop.simulate import run_closed_loop
+from tcu_lib.plant import TCUPlant
+
+#: conic solvers of the condensed problem and their options (silent; tight tolerances where they have them)
+CONDENSED = {
+    "qpoases": {"printLevel": "none"},
+    "hpipm": {},
+    "daqp": {"daqp": {"eps_prox": 1e-4}},
+    "osqp": {"osqp": {"verbose": False, "eps_abs": 1e-9, "eps_rel": 1e-9, "max_iter": 100000}},
+    "proxqp": {},
+}
+
+
+def recorded_problems(n: int) -> tuple[MPC, list[tuple[np.ndarray, float, object]]]:
+    """The linear MPC of bench_mpc and (state, reference, equilibrium) of its first n closed-loop ticks."""
+    mpc = MPC(LINEAR, qp_solver="qpoases")
+    probs = []
+    solve = mpc.solve
+
+    def recording(x, r, **kw):
+        sol = solve(x, r, **kw)
+        probs.append((np.array(x, dtype=float), float(r), sol.equilibrium))
+        return sol
+
+    mpc.solve = recording  # type: ignore[method-assign]
+    run_closed_loop(TCUPlant(seed=1, T0=40.0), mpc, REFERENCE, int(REFERENCE.duration))
+    mpc.solve = solve  # type: ignore[method-assign]
+    return mpc, probs[:n]
+
+
+def condensed_data(mpc: MPC):
+    """H, A (CasADi DM, evaluated once) and a function p -> (gradient at w = 0, constraints at w = 0)."""
+    nlp = mpc.ocp.nlp
+    w, p = nlp["x"], nlp["p"]
+    H, grad = ca.hessian(nlp["f"], w)
+    zero = ca.DM.zeros(w.shape)
+    at_zero = ca.Function("at_zero", [p], [ca.substitute(grad, w, zero), ca.substitute(nlp["g"], w, zero)])
+    p1 = mpc.ocp.param(np.zeros(mpc.m.nx), 0.0, np.zeros(mpc.m.nx), mpc.rho, 1.0)  # H depends on w only
+    A = ca.jacobian(nlp["g"], w)
+    return ca.DM(ca.Function("H", [p], [H])(p1)), ca.DM(ca.Function("A", [p], [A])(p1)), at_zero
+
+
+def stagewise(mpc: MPC):
+    """Eq. (16) with the states as variables in HPIPM's stage order; returns (H, A, at_zero, bounds, plan)
+    with ``bounds(x0) -> (lbx, ubx)`` and ``plan(w) -> condensed w`` (inputs and slacks)."""
+    m, Np, nx, nu = mpc.m, mpc.horizon, mpc.m.nx, 2
+    p = ca.SX.sym("p", mpc.ocp.np_)
+    r, x_eq, rho, wc = p[nx], p[nx + 1:2 * nx + 1], p[2 * nx + 1], p[2 * nx + 2]
+    X = [ca.SX.sym(f"x{k}", nx) for k in range(Np + 1)]
+    U = [ca.SX.sym(f"u{k}", nu) for k in range(Np)]
+    sp, sm = ca.SX.sym("sp", nx), ca.SX.sym("sm", nx)
+    v, g, cost = [], [], 0
+    for k in range(Np):
+        v += [X[k], U[k]] + ([sp, sm] if k == Np - 1 else [])
+        cost += stage_cost(m.g(X[k]), U[k], r, mpc.lam)  # eq. (14)
+        g.append(m.f(X[k], U[k]) - X[k + 1])  # gap_k
+    g.append(m.f(X[Np - 1], U[Np - 1]) - x_eq - sp + sm)  # the last stage's rows: x_Np - x_eq = s+ - s-
+    v.append(X[Np])
+    # the constraint order HPIPM reads: gap_0 .. gap_{Np-1}, then the rows of stage Np-1
+    w, gv = ca.vertcat(*v), ca.vertcat(*g)
+    f = wc * cost + rho * (ca.sum1(sp) + ca.sum1(sm))
+    H, grad = ca.hessian(f, w)
+    zero = ca.DM.zeros(w.shape)
+    p1 = mpc.ocp.param(np.zeros(nx), 0.0, np.zeros(nx), mpc.rho, 1.0)
+    Hn = ca.DM(ca.Function("H", [p], [H])(p1))
+    An = ca.DM(ca.Function("A", [p], [ca.jacobian(gv, w)])(p1))
+    at_zero = ca.Function("at_zero", [p], [ca.substitute(grad, w, zero), ca.substitute(gv, w, zero)])
+    opts = {"N": Np, "nx": [nx] * (Np + 1), "nu": [nu] * (Np - 1) + [nu + 2 * nx, 0],
+            "ng": [0] * (Np - 1) + [nx, 0]}
+    stage = nx + nu
+
+    def bounds(x0: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        lo, hi = [], []
+        for k in range(Np):
+            lo += list(x0) if k == 0 else [-np.inf] * nx  # x_0 = x (16b) as equal bounds
+            hi += list(x0) if k == 0 else [np.inf] * nx
+            lo += [0.0] * nu  # (16d)
+            hi += list(m.u_max)
+        lo += [0.0] * 2 * nx + [-np.inf] * nx  # slacks >= 0, x_Np free
+        hi += [np.inf] * 3 * nx
+        return np.array(lo), np.array(hi)
+
+    def plan(wv: np.ndarray) -> np.ndarray:
+        Uv = np.concatenate([wv[k * stage + nx:k * stage + stage] for k in range(Np)])
+        s = wv[Np * stage:Np * stage + 2 * nx]
+        return np.concatenate([Uv, s])
+
+    return Hn, An, at_zero, bounds, plan, opts
+
+
+def main() -> None:
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("--quick", action="store_true", help="the first 100 ticks")
+    n = 100 if ap.parse_args().quick else 400
+    mpc, probs = recorded_problems(n)
+    ocp = mpc.ocp
+    params = [ocp.param(x, r, eq.x, mpc.rho, 1.0) for x, r, eq in probs]
+    bounds = [ocp.bounds(False, eq) for _, _, eq in probs]
+    ref = MPC(LINEAR, tol=1e-10)
+    J_ref = np.array([ref.solve(x, r, x_eq=eq, initial="cold").nlp_objective for x, r, eq in probs])
+
+    def objective(w: np.ndarray, k: int) -> float:
+        _, _, stage, penalty = ocp.evaluate(w, params[k])
+        return float(stage) + float(penalty)
+
+    rows = []
+
+    def record(label: str, times: list[float], ok: list[bool], J: list[float]) -> None:
+        t = 1e3 * np.array(times)
+        dev = np.abs(np.array(J) - J_ref) / (1.0 + np.abs(J_ref))
+        rows.append({"row": label, "median": np.median(t), "p90": np.percentile(t, 90), "max": t.max(),
+                     "ok": int(np.sum(ok)), "dev": float(np.nanmax(np.where(np.isfinite(dev), dev, np.inf)))})
+        print(f"  {label:32s} median {rows[-1]['median']:.3f} ms", flush=True)
+
+    # baseline: the MPC's own qpsol of the NLP, as each tick calls it
+    qp = MPC(LINEAR, qp_solver="qpoases")._solver_cold
+    times, ok, J = [], [], []
+    for k, (lbx, ubx) in enumerate(bounds):
+        t0 = time.perf_counter()
+        sol = qp(x0=np.zeros(ocp.V.n), p=params[k], lbx=lbx, ubx=ubx, lbg=0.0, ubg=0.0)
+        times.append(time.perf_counter() - t0)
+        ok.append(bool(qp.stats()["success"]))
+        J.append(objective(np.array(sol["x"]).ravel(), k))
+    record("MPC path (qpsol, qpOASES)", times, ok, J)
+
+    H, A, at_zero = condensed_data(mpc)
+    data = [[np.array(v).ravel() for v in at_zero(pk)] for pk in params]
+    for name, opts in CONDENSED.items():
+        with quiet_stdout():
+            S = ca.conic(f"bench_{name}", name, {"h": H.sparsity(), "a": A.sparsity()},
+                         {"print_time": False, "error_on_fail": False, **opts})
+            times, ok, J = [], [], []
+            for k, ((q, c0), (lbx, ubx)) in enumerate(zip(data, bounds, strict=True)):
+                t0 = time.perf_counter()
+                out = S(h=H, a=A, g=q, lbx=lbx, ubx=ubx, lba=-c0, uba=-c0)
+                times.append(time.perf_counter() - t0)
+                ok.append(bool(S.stats()["success"]))
+                J.append(objective(np.array(out["x"]).ravel(), k))
+        record(f"condensed, {name}", times, ok, J)
+
+    Hs, As, at_zero_s, bounds_s, plan, opts = stagewise(mpc)
+    S = ca.conic("bench_hpipm_stages", "hpipm", {"h": Hs.sparsity(), "a": As.sparsity()},
+                 {"print_time": False, "error_on_fail": False, **opts})
+    times, ok, J = [], [], []
+    for k, (x, _, _) in enumerate(probs):
+        q, c0 = (np.array(v).ravel() for v in at_zero_s(params[k]))
+        lbx, ubx = bounds_s(x)
+        t0 = time.perf_counter()
+        out = S(h=Hs, a=As, g=q, lbx=lbx, ubx=ubx, lba=-c0, uba=-c0)
+        times.append(time.perf_counter() - t0)
+        ok.append(bool(S.stats()["success"]))
+        J.append(objective(plan(np.array(out["x"]).ravel()), k))
+    record("stagewise, hpipm", times, ok, J)
+
+    print(f"\n### The linear MPC's QP alone ({n} closed-loop problems, one process)\n")
+    print("| solver | median [ms] | p90 [ms] | max [ms] | successful | max rel. objective deviation from "
+          "IPOPT |")
+    print("|---|---:|---:|---:|---:|---:|")
+    for r in rows:
+        print(f"| {r['row']} | {r['median']:.3f} | {r['p90']:.3f} | {r['max']:.2f} | {r['ok']} / {n} | "
+              f"{r['dev']:.1e} |")
+    base = rows[0]["median"]
+    print("\nmedian ratio against the MPC path: " + ", ".join(f"{r['row']} {base / r['median']:.2f}x"
+                                                          for r in rows[1:]))
+
+
+if __name__ == "__main__":
+    main()
