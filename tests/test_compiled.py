@@ -12,7 +12,7 @@ import numpy as np
 import pytest
 
 from tcu_lib import paths
-from tcu_lib.control import MPC, compiled, largest_feasible_step
+from tcu_lib.control import MPC, compiled, largest_feasible_step, starts
 from tcu_lib.control.compiled import CompiledSolver
 from tcu_lib.control.ocp import OCP
 from tcu_lib.control.starts import ParallelStarts
@@ -392,9 +392,9 @@ def test_parallel_starts_choose_what_the_sequential_starts_choose(nn, seed):
     x, r, x1, r1 = _target_change(nn, seed)
     seq = MPC(nn, solver="compiled", parallel_starts=False)
     par = MPC(nn, solver="compiled", parallel_starts=True)
-    for xk, rk, starts in ((x, r, ("cold", "toward_target")), (x1, r1, ("shifted", "cold", "toward_target"))):
+    for xk, rk, want in ((x, r, ("cold", "toward_target")), (x1, r1, ("shifted", "cold", "toward_target"))):
         a, b = seq.solve(xk, rk), par.solve(xk, rk)
-        assert a.starts == b.starts == starts
+        assert a.starts == b.starts == want
         assert a.u_plan.tobytes() == b.u_plan.tobytes() and a.w.tobytes() == b.w.tobytes()
         assert a.iterations == b.iterations and a.start == b.start
     assert all(s.stats()["iter_count"] > 0 for s in par._parallel._solvers)
@@ -459,3 +459,18 @@ def test_parallel_starts_errors_name_the_parameter(nn):
     with pytest.raises(ValueError, match=r"at most 2 starts with unique labels, got \['a', 'b', 'c'\]"):
         pool.run([("a", {}), ("b", {}), ("c", {})])
     pool.close()
+
+
+def test_parallel_starts_by_default_on_two_cpus_unless_turned_off(nn, monkeypatch):
+    """The default: on for the compiled solver when the process may use two CPUs or more, off with one CPU,
+    with TCU_PARALLEL_STARTS=0 (the sweep's workers) and on IPOPT."""
+    monkeypatch.delenv(starts.PARALLEL_ENV, raising=False)
+    monkeypatch.setattr(starts, "available_cpus", lambda: 2)
+    assert MPC(nn, solver="compiled")._parallel is not None
+    assert MPC(nn)._parallel is None
+    monkeypatch.setenv(starts.PARALLEL_ENV, "0")
+    assert MPC(nn, solver="compiled")._parallel is None
+    assert MPC(nn, solver="compiled", parallel_starts=True)._parallel is not None  # an explicit choice wins
+    monkeypatch.delenv(starts.PARALLEL_ENV)
+    monkeypatch.setattr(starts, "available_cpus", lambda: 1)
+    assert MPC(nn, solver="compiled")._parallel is None

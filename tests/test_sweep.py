@@ -182,6 +182,19 @@ def test_the_workers_environment_is_makes():
     assert {k for k in exported if k != "PYTHONHASHSEED"} == set(sweep.PINNED_ENV)
 
 
+def test_a_run_in_a_worker_has_no_parallel_starts_unless_asked(monkeypatch):
+    """run_task (what a worker runs) turns the compiled NN-MPC's parallel starts off, since the workers
+    occupy every CPU; a value the environment sets is kept."""
+    from tcu_lib.control.starts import PARALLEL_ENV, parallel_by_default
+
+    monkeypatch.delenv(PARALLEL_ENV, raising=False)
+    sweep._pin_threads()
+    assert os.environ[PARALLEL_ENV] == "0" and not parallel_by_default()
+    monkeypatch.setenv(PARALLEL_ENV, "1")
+    sweep._pin_threads()
+    assert os.environ[PARALLEL_ENV] == "1"
+
+
 def _worker_settings() -> tuple[dict[str, str | None], dict[str, object]]:
     import dask
 

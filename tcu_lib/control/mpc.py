@@ -124,7 +124,7 @@ from .prediction import PredictionModel
 from .qp import qp_solver as build_qp_solver
 from .qp import qp_status
 from .solution import TERMINAL_TOL, MPCSolution
-from .starts import ParallelStarts, available_cpus, toward_target
+from .starts import ParallelStarts, parallel_by_default, toward_target
 
 #: NLP solvers of the lifted NNARX problem (:mod:`tcu_lib.control.compiled`).
 SOLVERS = ("ipopt", "compiled")
@@ -208,7 +208,8 @@ class MPC:
         With ``solver="compiled"``: solve the starts known in advance (after a target change and at the first
         tick: the shifted plan, the equilibrium guess, the plan toward the target) at once on threads
         (:class:`~tcu_lib.control.starts.ParallelStarts`). The chosen plan is the same as one after the
-        other; only the tick is shorter. Default: on when the process may use two CPUs or more.
+        other; only the tick is shorter. Default: on when the process may use two CPUs or more, unless the
+        environment sets ``TCU_PARALLEL_STARTS=0`` (as the sweep's workers do: they occupy every CPU already).
     strict : bool, optional
         Re-raise programming errors from :meth:`step` instead of falling back (:mod:`tcu_lib.events`);
         default the environment's ``TCU_STRICT``.
@@ -340,7 +341,7 @@ class MPC:
                                      else None)
                 self.ocp.fast_outputs = compiled.outputs  # rollouts of the guesses, compiled
         if parallel_starts is None:
-            parallel_starts = solver == "compiled" and available_cpus() >= 2
+            parallel_starts = solver == "compiled" and parallel_by_default()
         if not isinstance(parallel_starts, bool | np.bool_):
             raise ValueError(f"MPC: parallel_starts must be True, False or None, got {parallel_starts!r}")
         if parallel_starts and solver != "compiled":

@@ -62,11 +62,22 @@ def toward_target(ocp: OCP, m: PredictionModel, x: np.ndarray, eq: Equilibrium) 
     return U
 
 
+#: Environment variable: "0" turns the parallel starts' default off (the sweep's worker processes, which
+#: already occupy every CPU, set it; see tcu_lib.study.sweep.PINNED_ENV).
+PARALLEL_ENV = "TCU_PARALLEL_STARTS"
+
+
 def available_cpus() -> int:
     """CPUs this process may run on (its affinity mask where the system has one)."""
     if hasattr(os, "sched_getaffinity"):
         return len(os.sched_getaffinity(0))
     return os.cpu_count() or 1
+
+
+def parallel_by_default() -> bool:
+    """Whether starts run in parallel by default: two CPUs or more, and not turned off by
+    :data:`PARALLEL_ENV` = "0"."""
+    return available_cpus() >= 2 and os.environ.get(PARALLEL_ENV, "1") != "0"
 
 
 class ParallelStarts:

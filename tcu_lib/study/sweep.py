@@ -234,10 +234,15 @@ class RunCache:
 
 
 def _pin_threads() -> None:
+    """One thread per run in a worker: torch's, and no parallel starts of the compiled NN-MPC (the workers
+    occupy every CPU already; the plans are the same either way), unless the environment says otherwise."""
     import torch
+
+    from ..control.starts import PARALLEL_ENV
 
     if torch.get_num_threads() != 1:
         torch.set_num_threads(1)
+    os.environ.setdefault(PARALLEL_ENV, "0")
 
 
 def run_task(config: dict[str, Any], model_text: str = "") -> tuple[dict[str, Any], bytes]:
