@@ -1,6 +1,6 @@
 r"""Economic MPC of the TCU (paper Section IV, eqs. 14-18) with the linear model or the NNARX.
 
-Length: about 690 lines, a third of them the documentation of the fallback policy below. The controller is
+Length: about 720 lines, a third of them the documentation of the fallback policy below. The controller is
 one state machine (warm start, last plan, fallback) and is kept in one class so that it reads in one place;
 the problem, its derivatives, the equilibrium and the estimators live in their own modules.
 
