@@ -300,18 +300,33 @@ def test_cpu_flags_read_avx2_from_cpuinfo(monkeypatch):
 def test_the_cache_key_names_the_compiler(tmp_path, monkeypatch):
     """Another compiler (here a wrapper script that reports another version) builds its own library: the
     name of the cached file changes with the compiler's --version line, not only with source and flags."""
-    gcc = compiled.compiler()
+    (gcc,) = compiled.compiler()
     first = compiled.library_path()
-    identity = compiled.compiler_identity(gcc)
+    identity = compiled.compiler_identity((gcc,))
     assert identity.startswith(f"{gcc}: ") and identity.endswith("(exit 0)")
     other = tmp_path / "othercc"
     other.write_text(f'#!/bin/sh\n[ "$1" = --version ] && echo "othercc 99.1" && exit 0\nexec {gcc} "$@"\n')
     other.chmod(0o755)
     monkeypatch.setenv("CC", str(other))
-    assert compiled.compiler_identity(str(other)).startswith(f"{other}: othercc 99.1")
+    assert compiled.compiler_identity((str(other),)).startswith(f"{other}: othercc 99.1")
     assert compiled.library_path() != first and compiled.library_path().parent == first.parent
     monkeypatch.setenv("CC", gcc)
     assert compiled.library_path() == first
+
+
+def test_a_compiler_with_arguments_builds_its_own_library(tmp_path, monkeypatch):
+    """CC with arguments (split like a shell would): the arguments reach the compiler at build time (the
+    build succeeds with them) and are part of the cache key; an empty CC names no compiler."""
+    (gcc,) = compiled.compiler()
+    monkeypatch.setenv("TCU_CACHE_DIR", str(tmp_path))
+    plain = compiled.library_path()
+    monkeypatch.setenv("CC", f"{gcc} -DTCU_UNUSED_MACRO=1 -g0")
+    assert compiled.compiler() == (gcc, "-DTCU_UNUSED_MACRO=1", "-g0")
+    built = compiled.build()
+    assert built.exists() and built != plain and built.parent == tmp_path
+    monkeypatch.setenv("CC", "")
+    with pytest.raises(RuntimeError, match="needs a C compiler: '' was not found on PATH"):
+        compiled.compiler()
 
 
 def test_nonfinite_state_and_model_output_are_refused_before_the_solver(pair):

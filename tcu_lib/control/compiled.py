@@ -69,6 +69,7 @@ import hashlib
 import os
 import platform
 import re
+import shlex
 import shutil
 import subprocess
 import tempfile
@@ -117,23 +118,25 @@ STALL_ITERS = 20
 _lib: Any = None
 
 
-def compiler() -> str:
-    """Path of the C compiler (``$CC`` or gcc); a clear error when there is none."""
+def compiler() -> tuple[str, ...]:
+    """The C compiler's command: ``$CC`` (split like a shell would, so ``CC="gcc -m64"`` works) or gcc, its
+    program resolved on PATH; a clear error when there is none."""
     cc = os.environ.get("CC", "gcc")
-    path = shutil.which(cc)
+    words = shlex.split(cc)
+    path = shutil.which(words[0]) if words else None
     if path is None:
         raise RuntimeError(f"MPC(solver='compiled') needs a C compiler: {cc!r} was not found on PATH "
                            f"(install gcc, or set CC); solver='ipopt' needs none")
-    return path
+    return (path, *words[1:])
 
 
 @functools.cache
-def compiler_identity(path: str) -> str:
-    """The first line of ``<compiler> --version`` (name and version; part of the cache key, so that another
-    compiler, or an upgraded one, builds its own library)."""
-    res = subprocess.run([path, "--version"], capture_output=True, text=True, check=False)
+def compiler_identity(command: tuple[str, ...]) -> str:
+    """The command and the first line of ``<command> --version`` (name and version; part of the cache key,
+    so that another compiler, an upgraded one or other arguments in ``$CC`` build their own library)."""
+    res = subprocess.run([*command, "--version"], capture_output=True, text=True, check=False)
     lines = res.stdout.strip().splitlines()
-    return f"{path}: {lines[0] if lines else ''} (exit {res.returncode})"
+    return f"{' '.join(command)}: {lines[0] if lines else ''} (exit {res.returncode})"
 
 
 def library_path() -> Path:
@@ -153,7 +156,7 @@ def build(force: bool = False) -> Path:
     fd, tmp = tempfile.mkstemp(dir=target.parent, prefix=".nnarx_ip-", suffix=".so.tmp")
     os.close(fd)
     try:
-        cmd = [compiler(), *CFLAGS, "-o", tmp, str(SOURCE), "-lm"]
+        cmd = [*compiler(), *CFLAGS, "-o", tmp, str(SOURCE), "-lm"]
         res = subprocess.run(cmd, capture_output=True, text=True, check=False)
         if res.returncode != 0:
             raise RuntimeError(f"building {SOURCE.name} failed ({' '.join(cmd)}):\n{res.stderr}")
