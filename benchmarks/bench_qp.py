@@ -19,9 +19,11 @@ Rows, all in this process:
   ``[x_0, u_0, x_1, u_1, ..., x_Np]`` (slacks as extra inputs of the last stage, the terminal rows as that
   stage's constraints), so that HPIPM's Riccati recursion exploits the horizon's structure.
 
-Columns: median / p90 / max time per solve [ms], solves reported successful, and the largest deviation of
+Columns: median / p90 / max time per solve [ms], solves reported successful, the largest deviation of
 eq. (16)'s objective (stage cost plus l1 penalty, evaluated by ``OCP.evaluate`` at the returned plan)
-relative to IPOPT's at tol 1e-10 from the same problem.
+relative to IPOPT's at tol 1e-10 from the same problem, and the largest residual of the soft terminal rows
+:math:`|x_{N_p} - x^{eq} - (s^+ - s^-)|` with :math:`x_{N_p}` simulated from the returned inputs (a plan
+that cheats on the terminal constraint would look cheap).
 
 Run: ``.venv/bin/python benchmarks/bench_qp.py [--quick]`` (about a minute; ``--quick``: the first 100 ticks).
 Prints a Markdown table and the ratios against the baseline row; writes nothing.
@@ -76,14 +78,16 @@ def condensed_data(mpc: MPC):
     H, grad = ca.hessian(nlp["f"], w)
     zero = ca.DM.zeros(w.shape)
     at_zero = ca.Function("at_zero", [p], [ca.substitute(grad, w, zero), ca.substitute(nlp["g"], w, zero)])
-    p1 = mpc.ocp.param(np.zeros(mpc.m.nx), 0.0, np.zeros(mpc.m.nx), mpc.rho, 1.0)  # H depends on w only
+    # H and A are constant for the stage-cost weight w = 1 (the MPC's): any other parameters will do
+    p1 = mpc.ocp.param(np.zeros(mpc.m.nx), 0.0, np.zeros(mpc.m.nx), mpc.rho, 1.0)
     A = ca.jacobian(nlp["g"], w)
     return ca.DM(ca.Function("H", [p], [H])(p1)), ca.DM(ca.Function("A", [p], [A])(p1)), at_zero
 
 
 def stagewise(mpc: MPC):
-    """Eq. (16) with the states as variables in HPIPM's stage order; returns (H, A, at_zero, bounds, plan)
-    with ``bounds(x0) -> (lbx, ubx)`` and ``plan(w) -> condensed w`` (inputs and slacks)."""
+    """Eq. (16) with the states as variables in HPIPM's stage order; returns (H, A, at_zero, bounds, plan,
+    options) with ``bounds(x0) -> (lbx, ubx)``, ``plan(w) -> condensed w`` (inputs and slacks) and the
+    stage sizes as the interface's options."""
     m, Np, nx, nu = mpc.m, mpc.horizon, mpc.m.nx, 2
     p = ca.SX.sym("p", mpc.ocp.np_)
     r, x_eq, rho, wc = p[nx], p[nx + 1:2 * nx + 1], p[2 * nx + 1], p[2 * nx + 2]
@@ -140,17 +144,23 @@ def main() -> None:
     ref = MPC(LINEAR, tol=1e-10)
     J_ref = np.array([ref.solve(x, r, x_eq=eq, initial="cold").nlp_objective for x, r, eq in probs])
 
-    def objective(w: np.ndarray, k: int) -> float:
-        _, _, stage, penalty = ocp.evaluate(w, params[k])
-        return float(stage) + float(penalty)
+    sp, sm = ocp.V.slices["sp"], ocp.V.slices["sm"]
+
+    def objective(w: np.ndarray, k: int) -> tuple[float, float]:
+        """(objective of eq. 16, largest residual of the soft terminal rows) of the plan w."""
+        _, x_N, stage, penalty = ocp.evaluate(w, params[k])
+        res = np.array(x_N).ravel() - probs[k][2].x - (w[sp] - w[sm])
+        return float(stage) + float(penalty), float(np.abs(res).max())
 
     rows = []
 
-    def record(label: str, times: list[float], ok: list[bool], J: list[float]) -> None:
+    def record(label: str, times: list[float], ok: list[bool], J: list[tuple[float, float]]) -> None:
         t = 1e3 * np.array(times)
-        dev = np.abs(np.array(J) - J_ref) / (1.0 + np.abs(J_ref))
+        obj, res = np.array(J).T
+        dev = np.abs(obj - J_ref) / (1.0 + np.abs(J_ref))
         rows.append({"row": label, "median": np.median(t), "p90": np.percentile(t, 90), "max": t.max(),
-                     "ok": int(np.sum(ok)), "dev": float(np.nanmax(np.where(np.isfinite(dev), dev, np.inf)))})
+                     "ok": int(np.sum(ok)), "dev": float(np.nanmax(np.where(np.isfinite(dev), dev, np.inf))),
+                     "res": float(np.nanmax(np.where(np.isfinite(res), res, np.inf)))})
         print(f"  {label:32s} median {rows[-1]['median']:.3f} ms", flush=True)
 
     # baseline: the MPC's own qpsol of the NLP, as each tick calls it
@@ -180,26 +190,32 @@ def main() -> None:
         record(f"condensed, {name}", times, ok, J)
 
     Hs, As, at_zero_s, bounds_s, plan, opts = stagewise(mpc)
-    S = ca.conic("bench_hpipm_stages", "hpipm", {"h": Hs.sparsity(), "a": As.sparsity()},
-                 {"print_time": False, "error_on_fail": False, **opts})
-    times, ok, J = [], [], []
-    for k, (x, _, _) in enumerate(probs):
-        q, c0 = (np.array(v).ravel() for v in at_zero_s(params[k]))
-        lbx, ubx = bounds_s(x)
-        t0 = time.perf_counter()
-        out = S(h=Hs, a=As, g=q, lbx=lbx, ubx=ubx, lba=-c0, uba=-c0)
-        times.append(time.perf_counter() - t0)
-        ok.append(bool(S.stats()["success"]))
-        J.append(objective(plan(np.array(out["x"]).ravel()), k))
+    times, ok, J, statuses = [], [], [], {}
+    with quiet_stdout():
+        S = ca.conic("bench_hpipm_stages", "hpipm", {"h": Hs.sparsity(), "a": As.sparsity()},
+                     {"print_time": False, "error_on_fail": False, **opts})
+        for k, (x, _, _) in enumerate(probs):
+            q, c0 = (np.array(v).ravel() for v in at_zero_s(params[k]))
+            lbx, ubx = bounds_s(x)
+            t0 = time.perf_counter()
+            out = S(h=Hs, a=As, g=q, lbx=lbx, ubx=ubx, lba=-c0, uba=-c0)
+            times.append(time.perf_counter() - t0)
+            st = S.stats()
+            ok.append(bool(st["success"]))
+            key = (str(st.get("return_status")), int(st.get("iter_count", -1)))
+            statuses[key] = statuses.get(key, 0) + 1
+            J.append(objective(plan(np.array(out["x"]).ravel()), k))
     record("stagewise, hpipm", times, ok, J)
 
     print(f"\n### The linear MPC's QP alone ({n} closed-loop problems, one process)\n")
     print("| solver | median [ms] | p90 [ms] | max [ms] | successful | max rel. objective deviation from "
-          "IPOPT |")
-    print("|---|---:|---:|---:|---:|---:|")
+          "IPOPT | max terminal residual [K] |")
+    print("|---|---:|---:|---:|---:|---:|---:|")
     for r in rows:
         print(f"| {r['row']} | {r['median']:.3f} | {r['p90']:.3f} | {r['max']:.2f} | {r['ok']} / {n} | "
-              f"{r['dev']:.1e} |")
+              f"{r['dev']:.1e} | {r['res']:.1e} |")
+    print("\nstagewise hpipm, (status, iterations): solves: "
+          + ", ".join(f"{k}: {v}" for k, v in sorted(statuses.items(), key=lambda kv: -kv[1])))
     base = rows[0]["median"]
     print("\nmedian ratio against the MPC path: " + ", ".join(f"{r['row']} {base / r['median']:.2f}x"
                                                           for r in rows[1:]))

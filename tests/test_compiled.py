@@ -7,6 +7,8 @@ solutions). The model is the study's committed NNARX (models/nnarx.json), a real
 
 from __future__ import annotations
 
+import shlex
+
 import casadi as ca
 import numpy as np
 import pytest
@@ -300,9 +302,9 @@ def test_cpu_flags_read_avx2_from_cpuinfo(monkeypatch):
 def test_the_cache_key_names_the_compiler(tmp_path, monkeypatch):
     """Another compiler (here a wrapper script that reports another version) builds its own library: the
     name of the cached file changes with the compiler's --version line, not only with source and flags."""
-    (gcc,) = compiled.compiler()
+    gcc = shlex.join(compiled.compiler())
     first = compiled.library_path()
-    identity = compiled.compiler_identity((gcc,))
+    identity = compiled.compiler_identity(compiled.compiler())
     assert identity.startswith(f"{gcc}: ") and identity.endswith("(exit 0)")
     other = tmp_path / "othercc"
     other.write_text(f'#!/bin/sh\n[ "$1" = --version ] && echo "othercc 99.1" && exit 0\nexec {gcc} "$@"\n')
@@ -315,17 +317,25 @@ def test_the_cache_key_names_the_compiler(tmp_path, monkeypatch):
 
 
 def test_a_compiler_with_arguments_builds_its_own_library(tmp_path, monkeypatch):
-    """CC with arguments (split like a shell would): the arguments reach the compiler at build time (the
-    build succeeds with them) and are part of the cache key; an empty CC names no compiler."""
-    (gcc,) = compiled.compiler()
+    """CC with arguments (split like a shell would): the arguments reach the compiler's command line (an
+    unknown option makes the build fail and is named in the error), a valid one builds a library of its
+    own (the arguments are part of the cache key); an empty CC, or one with an unbalanced quote, is refused
+    with its value named."""
+    gcc = compiled.compiler()
     monkeypatch.setenv("TCU_CACHE_DIR", str(tmp_path))
     plain = compiled.library_path()
-    monkeypatch.setenv("CC", f"{gcc} -DTCU_UNUSED_MACRO=1 -g0")
-    assert compiled.compiler() == (gcc, "-DTCU_UNUSED_MACRO=1", "-g0")
+    monkeypatch.setenv("CC", f"{shlex.join(gcc)} --no-such-option-here")
+    assert compiled.compiler() == (*gcc, "--no-such-option-here")
+    with pytest.raises(RuntimeError, match=r"building nnarx_ip.c failed \(.*--no-such-option-here"):
+        compiled.build()
+    monkeypatch.setenv("CC", f"{shlex.join(gcc)} -g0")
     built = compiled.build()
     assert built.exists() and built != plain and built.parent == tmp_path
     monkeypatch.setenv("CC", "")
     with pytest.raises(RuntimeError, match="needs a C compiler: '' was not found on PATH"):
+        compiled.compiler()
+    monkeypatch.setenv("CC", "gcc '-O2")
+    with pytest.raises(RuntimeError, match="CC=\"gcc '-O2\" is not a command line"):
         compiled.compiler()
 
 
@@ -414,7 +424,7 @@ def test_parallel_starts_choose_what_the_sequential_starts_choose(nn, seed):
         assert a.iterations == b.iterations and a.start == b.start
     assert all(s.stats()["iter_count"] > 0 for s in par._parallel._solvers)
     assert par._solver_cold.stats() == {}  # never called: the guesses' rollouts use its outputs() only
-    assert par._parallel._pending == []  # every start has returned before solve() does
+    assert par._parallel._pending and all(f.done() for f in par._parallel._pending)  # all taken
 
 
 def test_parallel_starts_keep_the_closed_loop_bytes(nn):
@@ -443,21 +453,24 @@ def test_parallel_starts_fail_over_to_ipopt_in_order(nn):
     assert a.u_plan.tobytes() == b.u_plan.tobytes()
 
 
-def test_parallel_starts_left_unused_have_returned(nn):
+def test_parallel_starts_left_unused_finish_in_the_background(nn):
     """With no time left after the first start (max_wall_time 1e-9 s) the other starts are not taken, as
-    without parallel starts; their solves have still returned when solve() does (the copies are free for
-    the next tick)."""
+    without parallel starts, and the tick does not wait for them; the next solve on the copies waits until
+    they have returned, and gives the sequential path's plan again."""
     x, r, x1, r1 = _target_change(nn, 2)
-    sols = []
+    x2 = np.array(MPC(nn).m.f(x1, np.zeros(2))).ravel()
+    r2 = float(np.clip(r1 + (5.0 if r1 < 50.0 else -5.0), 32.0, 75.0))
+    sols: dict[bool, list] = {}
     for par in (False, True):
         mpc = MPC(nn, solver="compiled", parallel_starts=par, max_wall_time=1e-9)
         mpc.solve(x, r)
-        sols.append(mpc.solve(x1, r1))
+        sols[par] = [mpc.solve(x1, r1), mpc.solve(x2, r2)]
         if par:
-            assert mpc._parallel._pending == []
+            mpc._parallel.wait()
             assert all(s.stats()["iter_count"] > 0 for s in mpc._parallel._solvers)
-    assert sols[0].starts == sols[1].starts == ("shifted",)
-    assert sols[0].u_plan.tobytes() == sols[1].u_plan.tobytes()
+    for a, b in zip(sols[False], sols[True], strict=True):
+        assert a.starts == b.starts == ("shifted",)
+        assert a.u_plan.tobytes() == b.u_plan.tobytes()
 
 
 def test_parallel_starts_errors_name_the_parameter(nn):

@@ -185,9 +185,13 @@ def test_the_workers_environment_is_makes():
 def test_a_run_in_a_worker_has_no_parallel_starts_unless_asked(monkeypatch):
     """run_task (what a worker runs) turns the compiled NN-MPC's parallel starts off, since the workers
     occupy every CPU; a value the environment sets is kept."""
+    import torch
+
     from tcu_lib.control.starts import PARALLEL_ENV, parallel_by_default
 
-    monkeypatch.delenv(PARALLEL_ENV, raising=False)
+    monkeypatch.setenv(PARALLEL_ENV, "")  # recorded, so that the teardown restores the variable as it was
+    monkeypatch.delenv(PARALLEL_ENV)
+    monkeypatch.setattr(torch, "set_num_threads", lambda n: None)  # the test process keeps its threads
     sweep._pin_threads()
     assert os.environ[PARALLEL_ENV] == "0" and not parallel_by_default()
     monkeypatch.setenv(PARALLEL_ENV, "1")

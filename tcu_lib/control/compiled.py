@@ -57,7 +57,8 @@ Build: ``gcc -O3 -fPIC -shared -ffp-contract=off -std=c99``, plus ``-mavx2`` on 
 multiply-adds and no reassociation, so the results do not depend on the CPU's instruction set: builds with
 ``-O2``, ``-O3``, ``-O3 -mavx2`` and ``-O3 -march=native`` gave identical bytes on the benchmark's solves,
 and ``tests/test_compiled.py`` compares the builds with and without AVX2), into ``build/cache/`` under a
-name made of the hash of the source, the flags and the compiler (its ``--version`` line); written to a
+name made of the hash of the source, the flags and the compiler (its command, with any arguments of
+``$CC``, and its ``--version`` line); written to a
 temporary file and renamed, so concurrent test workers never load a half-written library.
 """
 
@@ -122,7 +123,10 @@ def compiler() -> tuple[str, ...]:
     """The C compiler's command: ``$CC`` (split like a shell would, so ``CC="gcc -m64"`` works) or gcc, its
     program resolved on PATH; a clear error when there is none."""
     cc = os.environ.get("CC", "gcc")
-    words = shlex.split(cc)
+    try:
+        words = shlex.split(cc)
+    except ValueError as exc:  # an unbalanced quote
+        raise RuntimeError(f"MPC(solver='compiled'): CC={cc!r} is not a command line ({exc})") from None
     path = shutil.which(words[0]) if words else None
     if path is None:
         raise RuntimeError(f"MPC(solver='compiled') needs a C compiler: {cc!r} was not found on PATH "

@@ -208,8 +208,11 @@ class MPC:
         With ``solver="compiled"``: solve the starts known in advance (after a target change and at the first
         tick: the shifted plan, the equilibrium guess, the plan toward the target) at once on threads
         (:class:`~tcu_lib.control.starts.ParallelStarts`). The chosen plan is the same as one after the
-        other; only the tick is shorter. Default: on when the process may use two CPUs or more, unless the
-        environment sets ``TCU_PARALLEL_STARTS=0`` (as the sweep's workers do: they occupy every CPU already).
+        other, unless a time limit acts (the second start is skipped after half of ``max_wall_time``, and
+        an IPOPT retry stops at ``max_wall_time``, both measured while the other starts share the CPUs);
+        only the tick is shorter. Default: on when a tick can have several starts (``multi_start`` or
+        ``second_guess``) and the process may use two CPUs or more, unless the environment sets
+        ``TCU_PARALLEL_STARTS=0`` (as the sweep's workers do: they occupy every CPU already).
     strict : bool, optional
         Re-raise programming errors from :meth:`step` instead of falling back (:mod:`tcu_lib.events`);
         default the environment's ``TCU_STRICT``.
@@ -340,8 +343,9 @@ class MPC:
                 self._solver_warm = (CompiledSolver(self.ocp, tol=self.tol, warm=True) if dual_warm_start
                                      else None)
                 self.ocp.fast_outputs = compiled.outputs  # rollouts of the guesses, compiled
-        if parallel_starts is None:
-            parallel_starts = solver == "compiled" and parallel_by_default()
+        if parallel_starts is None:  # on where a tick can have more than one start to solve
+            parallel_starts = (solver == "compiled" and (self.multi_start or self.second_guess)
+                               and parallel_by_default())
         if not isinstance(parallel_starts, bool | np.bool_):
             raise ValueError(f"MPC: parallel_starts must be True, False or None, got {parallel_starts!r}")
         if parallel_starts and solver != "compiled":
@@ -555,8 +559,8 @@ class MPC:
                 # nonconvex NNARX problem: also start from a plan heading for the target at full power
                 headed = True
                 attempts.append(head if head is not None else heading())
-        if self._parallel is not None:
-            self._parallel.wait()  # a start left unused (no time left) has returned before the next tick
+        # a start left unused (no time left) finishes in the background: its copy is reused only once it
+        # has returned (ParallelStarts.run waits), and the tick does not wait for it
         assert best is not None  # the first attempt always runs
         best.iterations, best.n_solves = total_iter, n_solves
         best.starts, best.reached_by = tuple(tried), tuple(reached)

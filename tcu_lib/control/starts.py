@@ -13,7 +13,9 @@ plan, the equilibrium guess, the plan toward the target), each a cold solve of 2
 ticks are the slowest of a closed loop. :class:`ParallelStarts` solves them at once on threads, each on its
 own copy of the compiled solver (:mod:`tcu_lib.control.compiled` calls its C code through ``ctypes``, which
 releases Python's lock meanwhile); the MPC then takes their results in its own order, so the chosen plan is
-the one the starts one after the other would give.
+the one the starts one after the other would give (as long as no time limit acts: see ``MPC``'s
+``parallel_starts``). A start the MPC leaves unused, for lack of time, finishes in the background; its
+copy is used again only after it has returned.
 """
 
 from __future__ import annotations
@@ -63,7 +65,7 @@ def toward_target(ocp: OCP, m: PredictionModel, x: np.ndarray, eq: Equilibrium) 
 
 
 #: Environment variable: "0" turns the parallel starts' default off (the sweep's worker processes, which
-#: already occupy every CPU, set it; see tcu_lib.study.sweep.PINNED_ENV).
+#: already occupy every CPU, set it: tcu_lib.study.sweep's ``_pin_threads``, run by every worker task).
 PARALLEL_ENV = "TCU_PARALLEL_STARTS"
 
 
