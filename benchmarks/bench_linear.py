@@ -22,7 +22,6 @@ from __future__ import annotations
 
 import argparse
 import math
-import os
 import sys
 import time
 
@@ -32,6 +31,7 @@ from filterpy.kalman import KalmanFilter
 from scipy.optimize import minimize
 
 from tcu_lib import paths
+from tcu_lib.control.starts import available_cpus
 from tcu_lib.models.linear import LinearModel, fit_mle
 from tcu_lib.models.linear.fit import _initial_guess
 from tcu_lib.models.linear.likelihood import _validate
@@ -95,7 +95,7 @@ def main() -> None:
     args = parser.parse_args()
 
     df = closed_loop(TRUTH, N, np.random.default_rng(0))
-    cores = len(os.sched_getaffinity(0)) if hasattr(os, "sched_getaffinity") else os.cpu_count()
+    cores = available_cpus()
     print(f"eq. (4) closed-loop record: {N} samples at {TRUTH.dt:g} s; {cores} cores available")
 
     t_fp, ll_fp = timed(lambda: filterpy_loglik(TRUTH, df), repeat=3)

@@ -59,6 +59,7 @@ import torch
 from dompc_peer import DoMPCController, import_do_mpc
 
 from tcu_lib.control import MPC, RHO, largest_feasible_step
+from tcu_lib.control.starts import available_cpus
 from tcu_lib.data import dataset, resample
 from tcu_lib.events import Fallback
 from tcu_lib.loop.references import BENCHMARK_STEPS
@@ -160,7 +161,7 @@ def quick_settings(description: str) -> tuple[bool, int, int]:
 
 def main() -> None:
     quick, duration, epochs = quick_settings(__doc__.splitlines()[0])
-    cores = len(os.sched_getaffinity(0)) if hasattr(os, "sched_getaffinity") else os.cpu_count()
+    cores = available_cpus()
     omp = os.environ.get("OMP_NUM_THREADS", "unset")
     print(f"bench_mpc: {cores} cores available, OMP_NUM_THREADS={omp}, closed loop {duration} s = "
           f"{duration // 6} MPC ticks, plant seed 1")

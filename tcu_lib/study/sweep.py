@@ -74,7 +74,9 @@ def code_hash(package: Path = _PACKAGE) -> str:
 
 def workers_for_machine() -> int:
     """Worker processes of the default cluster: the cores this process may use."""
-    return len(os.sched_getaffinity(0)) if hasattr(os, "sched_getaffinity") else (os.cpu_count() or 1)
+    from ..control.starts import available_cpus
+
+    return available_cpus()
 
 
 @contextlib.contextmanager
