@@ -19,6 +19,7 @@ import numpy as np
 from ..checks import finite, positive
 from ..settings import LAMBDA
 from .cost import stage_cost
+from .fastcall import BufferedFunction
 from .ipopt import IPOPT_QUIET
 from .prediction import as_prediction_model
 
@@ -164,8 +165,9 @@ class EquilibriumSolver:
                 "ipopt.bound_relax_factor": 0.0}
         r = ca.SX.sym("r")
         self.nlp_solver = nlp_solver if self.method == "structured" else "ipopt"
-        #: the SQP solvers (economic problem, reachability) tried before IPOPT's, or None
-        self._sqp: tuple[ca.Function, ca.Function] | None = None
+        #: the SQP solvers (economic problem, reachability) tried before IPOPT's, or None; called on numpy
+        #: arrays (tcu_lib.control.fastcall: a third of their time was CasADi's conversions)
+        self._sqp: tuple[BufferedFunction, BufferedFunction] | None = None
         if self.method == "structured":
             v = ca.SX.sym("v", 3)  # (y, u_heat, u_cool)
             # min l(y, u, r) s.t. y = eta([y; u; ...; y; u], u)   (eq. 15 at the steady state of eq. 7)
@@ -182,15 +184,16 @@ class EquilibriumSolver:
             ys, us = ca.SX.sym("y"), ca.SX.sym("u", 2)
             h = m.eta(ca.repmat(ca.vertcat(ys, us), m.N, 1), us) - ys
             # h(y) = eta([y; u; ...], u) - y and dh/dy, for the Newton polish of the fixed point
-            self._h = ca.Function("steady_residual", [ys, us], [h, ca.jacobian(h, ys)])
+            self._h = BufferedFunction(ca.Function("steady_residual", [ys, us], [h, ca.jacobian(h, ys)]))
             q = ca.SX.sym("q", 3)  # (u_heat, u_cool, t)
             e = m.eta(ca.repmat(ca.vertcat(r, q[0:2]), m.N, 1), q[0:2]) - r
             # min t s.t. -t <= eta([r; u; ...], u) - r <= t
             reach_nlp = {"x": q, "p": r, "f": q[2], "g": ca.vertcat(q[2] + e, q[2] - e)}
             self._reach = ca.nlpsol("eq15_reach", "ipopt", reach_nlp, opts)
             if self.nlp_solver == "sqp":
-                self._sqp = (ca.nlpsol("eq15_structured_sqp", "sqpmethod", econ_nlp, SQP_OPTIONS),
-                             ca.nlpsol("eq15_reach_sqp", "sqpmethod", reach_nlp, SQP_OPTIONS))
+                econ_sqp = ca.nlpsol("eq15_structured_sqp", "sqpmethod", econ_nlp, SQP_OPTIONS)
+                reach_sqp = ca.nlpsol("eq15_reach_sqp", "sqpmethod", reach_nlp, SQP_OPTIONS)
+                self._sqp = (BufferedFunction(econ_sqp), BufferedFunction(reach_sqp))
 
     def _loss_terms(self) -> tuple[float, float, float, float, float, float] | None:
         """(ell, T_loss, b_h, b_c, T_min, T_max) of a linear model with a heat loss ell > 0, else None."""
@@ -236,7 +239,7 @@ class EquilibriumSolver:
     def _polish(self, y: float, u: np.ndarray) -> float:
         """Newton on h(y) = eta([y; u; ...], u) - y for fixed u: the steady output to round-off (~1e-13 K)."""
         for _ in range(8):
-            h, dh = (float(v) for v in self._h(y, u))
+            h, dh = (float(v[0]) for v in self._h(y, u))
             if abs(h) <= 1e-13 * max(1.0, abs(y)) or dh == 0.0:
                 break
             y -= h / dh
@@ -273,7 +276,7 @@ class EquilibriumSolver:
                         w0 = [*m.x_of(r, u0), *u0]
                         lbx, ubx = [-math.inf] * m.nx + [0.0, 0.0], [math.inf] * m.nx + [*m.u_max]
                     sol = econ(x0=w0, p=r, lbx=lbx, ubx=ubx, lbg=0.0, ubg=0.0)
-                    w, f = np.array(sol["x"]).ravel(), float(sol["f"])
+                    w, f = np.array(sol["x"]).ravel(), float(np.asarray(sol["f"]).ravel()[0])
                     if econ.stats()["success"] and np.all(np.isfinite(w)) and f < best_f - 1e-12:
                         best_f, best_w = f, w
             if best_w is None:
@@ -288,7 +291,7 @@ class EquilibriumSolver:
                 x = best_w[:m.nx]
         y = m.y_of(x)
         # max |x - f(x, u)|: the fixed-point check of the result
-        residual = float(np.max(np.abs(x - np.array(m.f(x, u)).ravel())))
+        residual = float(np.max(np.abs(x - m.f_of(x, u))))
         return Equilibrium(r=r, x=np.asarray(x, dtype=float), u=np.asarray(u, dtype=float), y=y,
                            cost=float(stage_cost(y, u, r, self.lam)), reachable=bool(gap <= REACH_TOL),
                            gap=float(gap), residual=residual, method=self.method)

@@ -118,6 +118,7 @@ from .compiled import CompiledSolver
 from .cost import stage_cost
 from .equilibrium import Equilibrium, EquilibriumSolver
 from .estimators import HistoryEstimator, KalmanEstimator
+from .fastcall import BufferedFunction
 from .ipopt import IPOPT_QUIET, STATUS_CODES, SUCCESS_STATUSES
 from .ocp import DERIVATIVES, FORMULATIONS, OCP
 from .prediction import PredictionModel
@@ -306,6 +307,7 @@ class MPC:
                              f"{formulation!r}")
         self.solver = solver
         self.ocp = OCP(self.m, self.horizon, self.lam, formulation, derivatives)
+        self._evaluate = BufferedFunction(self.ocp.evaluate)  # a plan's outputs and costs, numpy in and out
         # bound_relax_factor 0: by default IPOPT relaxes every bound by 1e-8; with ~60 inputs at a bound that
         # moves the terminal state by ~5e-7 K (measured against an exact QP solver). Unrelaxed, u stays inside
         # [0, 1]^2, the slacks stay >= 0 and the terminal equality holds to ~1e-12.
@@ -462,7 +464,7 @@ class MPC:
                 y_next = self.ocp.fast_outputs(x, np.tile(eq.u, (Np, 1)))[0]
                 finite = bool(np.isfinite(y_next) and np.isfinite(stage_cost(x[-3], eq.u, r, self.lam)))
             else:
-                finite = bool(np.all(np.isfinite(np.array(self.m.f(x, eq.u))))
+                finite = bool(np.all(np.isfinite(self.m.f_of(x, eq.u)))
                               and np.isfinite(stage_cost(self.m.y_of(x), eq.u, r, self.lam)))
         if not finite:
             return self._failed("nonfinite_model_output", t0, x, r, terminal, eq)
@@ -598,9 +600,8 @@ class MPC:
                 if "stage" in sol:  # the compiled solver returns the plan's outputs and costs itself
                     y, xN, stage, pen = sol["y"], sol["x_N"], float(sol["stage"]), float(sol["penalty"])
                 else:
-                    y_, x_N, stage_, pen_ = self.ocp.evaluate(w, p)
-                    y, xN = np.array(y_).ravel(), np.array(x_N).ravel()
-                    stage, pen = float(stage_), float(pen_)
+                    y, xN, stage_, pen_ = self._evaluate(w, p)
+                    stage, pen = float(stage_[0]), float(pen_[0])
                 viol = float(np.max(np.abs(xN - eq.x)))
             if np.isfinite(lam_g).all():
                 lam = lam_g[G.slices["term"]]

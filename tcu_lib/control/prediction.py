@@ -17,6 +17,7 @@ import torch
 from ..models.linear import LinearModel
 from ..models.nnarx import NNARX
 from ..settings import MODEL_PERIOD_S
+from .fastcall import BufferedFunction
 
 
 class NNARXWeights(NamedTuple):
@@ -93,6 +94,9 @@ class PredictionModel:
         self.model = model
         fns = model.to_casadi()
         self.f, self.g, self.eta = fns["f"], fns["g"], fns.get("eta")
+        # f and g on numpy arrays without CasADi's per-call conversions (one buffer each: not thread-safe)
+        self._f_np, self._g_np = BufferedFunction(self.f), BufferedFunction(self.g)
+        self._eta_np = BufferedFunction(self.eta) if self.eta is not None else None
         self.nx, self.nu = int(model.nx), 2
         self.N: int = model.N if isinstance(model, NNARX) else 0
         self.soft_entries = list(range(self.nx)) if self.kind == "linear" else list(range(0, self.nx, 3))
@@ -119,13 +123,19 @@ class PredictionModel:
             return np.array([y, y], dtype=float)
         return np.tile(np.concatenate([[y], np.asarray(u, dtype=float)]), self.N)
 
+    def f_of(self, x: Any, u: Any) -> np.ndarray:
+        """Next state f(x, u) (nx,), evaluated on numpy arrays."""
+        return self._f_np(x, u)[0]
+
     def y_of(self, x: Any) -> float:
         """Output g(x)."""
-        return float(self.g(np.asarray(x, dtype=float)))
+        return float(self._g_np(x)[0][0])
 
     def steady_residual(self, y: float, u: Any) -> float:
         """eta([y; u; ...; y; u], u) - y: zero iff y is a steady output for the input u (NNARX)."""
-        return float(self.eta(self.x_of(y, u), np.asarray(u, dtype=float))) - y
+        if self._eta_np is None:
+            raise ValueError("PredictionModel.steady_residual: only an NNARX has eta (eq. 6)")
+        return float(self._eta_np(self.x_of(y, u), u)[0][0]) - y
 
 
 def as_prediction_model(model: Any) -> PredictionModel:

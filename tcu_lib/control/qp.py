@@ -34,6 +34,8 @@ from typing import Any
 
 import casadi as ca
 
+from .fastcall import BufferedFunction
+
 #: QP solvers of CasADi's ``conic`` interface that solve the linear MPC's QP (tests compare each with IPOPT).
 QP_SOLVERS = ("hpipm", "qpoases")
 
@@ -65,24 +67,30 @@ def quiet_stdout() -> Iterator[None]:
 
 class QPSolver:
     """A CasADi ``qpsol`` called like ``nlpsol`` (``solver(**args)``, :meth:`stats`), whose first call (where
-    qpOASES creates its problem and prints its banner) runs under :func:`quiet_stdout`."""
+    qpOASES creates its problem and prints its banner) runs under :func:`quiet_stdout`.
+
+    Calls go through :class:`~tcu_lib.control.fastcall.BufferedFunction` (numpy arrays in and out): the
+    conversions of a plain call cost about 0.1 ms per solve, half of qpOASES' own time on this problem.
+    Every call uses the buffer's memory, where qpOASES keeps its state between solves.
+    """
 
     def __init__(self, name: str, solver: str, nlp: dict):
         opts = {"print_time": False, "error_on_fail": False, **_OPTIONS[solver]}
         with quiet_stdout():
             self.function = ca.qpsol(name, solver, nlp, opts)
+        self._fast = BufferedFunction(self.function)
         self._called = False
 
     def __call__(self, **args: Any) -> dict:
         if self._called:
-            return self.function(**args)
+            return self._fast(**args)
         with quiet_stdout():
-            out = self.function(**args)
+            out = self._fast(**args)
         self._called = True
         return out
 
     def stats(self) -> dict:
-        return self.function.stats()
+        return self._fast.stats()
 
 
 def qp_solver(name: str, solver: str, nlp: dict) -> QPSolver:

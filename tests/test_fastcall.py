@@ -1,0 +1,139 @@
+"""CasADi functions on numpy buffers (tcu_lib.control.fastcall): the plain call's numbers, to the bit.
+
+Reference route: the same ``casadi.Function`` called the ordinary way (numpy -> DM -> numpy). Both run the
+same compiled code on the same doubles, so equality is exact, not within a tolerance.
+"""
+
+from __future__ import annotations
+
+import casadi as ca
+import numpy as np
+import pytest
+from hypothesis import given, settings
+from hypothesis import strategies as st
+
+from tcu_lib.control import MPC
+from tcu_lib.control.fastcall import BufferedFunction
+from tcu_lib.control.prediction import PredictionModel
+from tcu_lib.control.qp import qp_solver
+from tcu_lib.models.linear import LinearModel
+
+LIN = LinearModel(a=0.4, b_h=0.7, b_c=-2.0, Q=np.diag([1e-3, 1e-3]), R=0.01)  # as in tests/test_mpc.py
+
+
+def _matrix_function() -> ca.Function:
+    """A (2, 3) matrix input, a vector input and a scalar one; outputs of three shapes."""
+    M, v, s = ca.SX.sym("M", 2, 3), ca.SX.sym("v", 3), ca.SX.sym("s")
+    return ca.Function("mf", [M, v, s], [M @ v + s, ca.sin(M).T, ca.sumsqr(M) * s], ["M", "v", "s"],
+                       ["Mv", "sinT", "q"])
+
+
+def _plain(f: ca.Function, *args) -> list[np.ndarray]:
+    out = f(*args)
+    return [np.array(o).ravel(order="F") for o in (out if isinstance(out, tuple) else (out,))]
+
+
+@settings(max_examples=40, deadline=None)
+@given(st.lists(st.floats(-1e3, 1e3), min_size=10, max_size=10))
+def test_positional_call_equals_the_plain_call(vals):
+    """Matrix inputs are read column by column (a transposed copy would change every output)."""
+    f = _matrix_function()
+    fast = BufferedFunction(f)
+    M, v, s = np.array(vals[:6]).reshape(2, 3), np.array(vals[6:9]), vals[9]
+    got = fast(M, v, s)
+    for a, b in zip(got, _plain(f, M, v, s), strict=True):
+        assert np.array_equal(a, b)
+    # a vector in either orientation, a scalar broadcast over a vector input
+    assert np.array_equal(fast(M, v[None, :], s)[0], got[0])
+    assert np.array_equal(fast(M, v[:, None], s)[0], got[0])
+    assert np.array_equal(fast(M, 2.0, s)[0], _plain(f, M, 2.0 * np.ones(3), s)[0])
+
+
+def test_outputs_are_copies_and_inputs_do_not_leak_between_calls():
+    f = _matrix_function()
+    fast = BufferedFunction(f)
+    M = np.arange(6.0).reshape(2, 3)
+    first = fast(M, np.ones(3), 1.0)[0]
+    kept = first.copy()
+    fast(-M, np.zeros(3), 0.0)
+    assert np.array_equal(first, kept)  # the next call did not overwrite the returned array
+
+
+def test_named_call_takes_defaults_like_the_plain_call():
+    """An NLP solver called by name: the inputs left out take CasADi's defaults (lbx = -inf, lam_x0 = 0,
+    ...) on every call, not the previous call's values; the statistics are those of the last call."""
+    x, p = ca.SX.sym("x", 2), ca.SX.sym("p")
+    nlp = {"x": x, "p": p, "f": (x[0] - p) ** 2 + (x[1] + 1.0) ** 2, "g": x[0] + x[1]}
+    opts = {"print_time": False, "ipopt.print_level": 0, "ipopt.sb": "yes"}
+    plain, fast = ca.nlpsol("s", "ipopt", nlp, opts), BufferedFunction(ca.nlpsol("s", "ipopt", nlp, opts))
+    bounded = {"x0": [0.0, 0.0], "p": 3.0, "lbx": [0.0, 0.0], "ubx": [1.0, 1.0], "lbg": -1.0, "ubg": 1.0}
+    free = {"x0": [0.0, 0.0], "p": 3.0}  # no bounds: the optimum is (3, -1)
+    for args in (bounded, free):
+        ref, got = plain(**args), fast(**args)
+        assert set(got) == set(ref.keys())
+        for k in ref:
+            assert np.array_equal(np.array(ref[k]).ravel(), got[k], equal_nan=True), k
+        assert fast.stats()["iter_count"] == plain.stats()["iter_count"]
+        assert fast.stats()["success"]
+    np.testing.assert_allclose(got["x"], [3.0, -1.0], atol=1e-7)
+
+
+def test_qp_solver_through_the_buffer_equals_the_plain_call():
+    """qpOASES keeps its working set between calls in the memory of the call: a sequence of closed-loop
+    problems solved through the buffer gives the plain call's numbers when each route has one memory."""
+    mpc = MPC(LIN, qp_solver="qpoases")
+    solver = mpc._solver_cold
+    plain = qp_solver("twin", "qpoases", mpc.ocp.nlp).function  # its own plain Function, its own memory
+    eq = mpc.equilibrium(45.0)
+    lbx, ubx = mpc.ocp.bounds(False, eq)
+    rng = np.random.default_rng(3)
+    for _ in range(8):
+        x = np.array([40.0, 40.0]) + rng.normal(0.0, 1.0, 2)
+        args = {"x0": mpc.ocp.guess(x, np.tile(eq.u, (mpc.horizon, 1)), eq, False),
+                "p": mpc.ocp.param(x, 45.0, eq.x, mpc.rho, 1.0), "lbx": lbx, "ubx": ubx, "lbg": 0.0,
+                "ubg": 0.0}
+        got, ref = solver(**args), plain(**args)
+        for k in ("x", "f", "lam_x", "lam_g"):
+            assert np.array_equal(got[k], np.array(ref[k]).ravel()), k
+        assert solver.stats()["success"] and solver.stats()["iter_count"] == plain.stats()["iter_count"]
+
+
+def test_prediction_model_on_numpy_equals_casadi():
+    m = PredictionModel(LIN)
+    x, u = np.array([41.5, 39.25]), np.array([0.3, 0.0])
+    assert np.array_equal(m.f_of(x, u), np.array(m.f(x, u)).ravel())
+    assert m.y_of(x) == float(m.g(x))
+    with pytest.raises(ValueError, match="only an NNARX has eta"):
+        m.steady_residual(40.0, u)
+
+
+def test_errors_name_the_function_and_the_input():
+    f = _matrix_function()
+    fast = BufferedFunction(f)
+    M = np.zeros((2, 3))
+    with pytest.raises(ValueError, match=r"mf: takes 3 inputs \['M', 'v', 's'\], got 2"):
+        fast(M, np.zeros(3))
+    with pytest.raises(ValueError, match=r"mf: input 'M' has shape \(2, 3\), got an array of shape \(3, 2\)"):
+        fast(M.T, np.zeros(3), 0.0)
+    with pytest.raises(ValueError, match=r"mf: input 'v' has shape \(3, 1\), got an array of shape \(2,\)"):
+        fast(M, np.zeros(2), 0.0)
+    with pytest.raises(ValueError, match=r"mf: unknown input\(s\) \['w'\]"):
+        fast(M=M, w=1.0)
+    with pytest.raises(ValueError, match="either by position or by name"):
+        fast(M, v=np.zeros(3))
+    x = ca.SX.sym("x", 3)
+    sparse = ca.Function("sp", [x], [ca.diag(x)])
+    with pytest.raises(ValueError, match=r"output 'o0' of 'sp' is sparse \(3 of 9 entries\)"):
+        BufferedFunction(sparse)
+
+
+def test_a_failed_evaluation_raises_as_the_plain_call_does():
+    """An infeasible NLP with ``error_on_fail``: the plain call raises RuntimeError, so does the buffer."""
+    x = ca.SX.sym("x")
+    nlp = {"x": x, "f": x ** 2, "g": x}
+    opts = {"print_time": False, "ipopt.print_level": 0, "ipopt.sb": "yes", "error_on_fail": True}
+    args = {"x0": 0.0, "lbx": 0.0, "ubx": 1.0, "lbg": 2.0, "ubg": 3.0}  # x in [0, 1] and x in [2, 3]
+    with pytest.raises(RuntimeError, match="nlpsol process failed"):
+        ca.nlpsol("inf", "ipopt", nlp, opts)(**args)
+    with pytest.raises(RuntimeError, match="nlpsol process failed"):
+        BufferedFunction(ca.nlpsol("inf", "ipopt", nlp, opts))(**args)
