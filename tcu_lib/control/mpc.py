@@ -460,12 +460,8 @@ class MPC:
         # the model and the first stage cost at the current state with the target input: a NaN or an
         # overflow here (a corrupt model, an absurd state) would only make IPOPT fail after some work
         with np.errstate(all="ignore"):
-            if self.ocp.fast_outputs is not None:  # compiled: the rollout under u_eq (NaN if not finite)
-                y_next = self.ocp.fast_outputs(x, np.tile(eq.u, (Np, 1)))[0]
-                finite = bool(np.isfinite(y_next) and np.isfinite(stage_cost(x[-3], eq.u, r, self.lam)))
-            else:
-                finite = bool(np.all(np.isfinite(self.m.f_of(x, eq.u)))
-                              and np.isfinite(stage_cost(self.m.y_of(x), eq.u, r, self.lam)))
+            finite = bool(np.all(np.isfinite(self.m.f_of(x, eq.u)))
+                          and np.isfinite(stage_cost(self.m.y_of(x), eq.u, r, self.lam)))
         if not finite:
             return self._failed("nonfinite_model_output", t0, x, r, terminal, eq)
 
