@@ -1,15 +1,20 @@
 """The linear MPC's QP (eq. 16 with eq. 4) on every QP solver of CasADi's ``conic`` interface.
 
-Why the linear MPC's tick stays near a millisecond: this benchmark times the QP alone, with the problem's
-constant matrices built once and handed to the solver directly, which is the least any route through CasADi
-can cost. Problems: the 400 ticks of ``bench_mpc.py``'s linear closed loop (its model, plant seed 1,
-reference, on ``MPC(qp_solver="qpoases")``), each (state, reference, equilibrium) recorded and solved again
-here in the loop's order, so that a solver that hot-starts from the previous problem does so as in the loop.
+Why the linear MPC's tick stays above 0.3 ms: this benchmark times the QP alone, with the problem's
+constant matrices built once and handed to the solver directly on numpy buffers
+(:class:`tcu_lib.control.fastcall.BufferedFunction`; hpipm by a plain call, as it returns wrong plans
+behind a reused buffer), which is the least any route through CasADi can cost. Problems: the 400 ticks of
+``bench_mpc.py``'s linear closed loop (its model, plant seed 1, reference, on ``MPC(qp_solver="qpoases")``),
+each (state, reference, equilibrium) recorded and solved again here in the loop's order, so that a solver
+that hot-starts from the previous problem does so as in the loop.
 
 Rows, all in this process:
 
 * ``MPC path (qpsol, qpOASES)``: the baseline, the call ``MPC(qp_solver="qpoases")`` makes each tick
-  (CasADi's ``qpsol`` of the NLP: the matrices evaluated from the NLP's expressions every call);
+  (CasADi's ``qpsol`` of the NLP: the matrices evaluated from the NLP's expressions every call; numpy
+  buffers in and out);
+* ``MPC path, plain call``: the same ``qpsol`` called the ordinary way (numpy -> DM -> numpy, as the MPC did
+  before the buffers): the price of CasADi's conversions;
 * ``condensed, <solver>``: the same condensed QP in the 60 inputs and 4 terminal slacks, with H and A
   evaluated once (H is constant; only the gradient and the terminal rows' bounds depend on the tick):
   qpOASES (active set, hot start), hpipm (interior point, dense), DAQP (dual active set; H is only
@@ -40,6 +45,7 @@ from bench_mpc import LINEAR, REFERENCE
 
 from tcu_lib.control import MPC
 from tcu_lib.control.cost import stage_cost
+from tcu_lib.control.fastcall import BufferedFunction
 from tcu_lib.control.qp import quiet_stdout
 from tcu_lib.loop.simulate import run_closed_loop
 from tcu_lib.plant import TCUPlant
@@ -174,16 +180,29 @@ def main() -> None:
         J.append(objective(np.array(sol["x"]).ravel(), k))
     record("MPC path (qpsol, qpOASES)", times, ok, J)
 
+    plain = MPC(LINEAR, qp_solver="qpoases")._solver_cold.function  # its own memory, never called yet
+    times, ok, J = [], [], []
+    with quiet_stdout():  # qpOASES' banner at its first solve
+        for k, (lbx, ubx) in enumerate(bounds):
+            t0 = time.perf_counter()
+            sol = plain(x0=np.zeros(ocp.V.n), p=params[k], lbx=lbx, ubx=ubx, lbg=0.0, ubg=0.0)
+            times.append(time.perf_counter() - t0)
+            ok.append(bool(plain.stats()["success"]))
+            J.append(objective(np.array(sol["x"]).ravel(), k))
+    record("MPC path, plain call", times, ok, J)
+
     H, A, at_zero = condensed_data(mpc)
+    Hn, An = np.array(H), np.array(A)  # full matrices, zero outside the patterns the solvers are built with
     data = [[np.array(v).ravel() for v in at_zero(pk)] for pk in params]
     for name, opts in CONDENSED.items():
         with quiet_stdout():
-            S = ca.conic(f"bench_{name}", name, {"h": H.sparsity(), "a": A.sparsity()},
-                         {"print_time": False, "error_on_fail": False, **opts})
+            conic = ca.conic(f"bench_{name}", name, {"h": H.sparsity(), "a": A.sparsity()},
+                             {"print_time": False, "error_on_fail": False, **opts})
+            S, h, a = (conic, H, A) if name == "hpipm" else (BufferedFunction(conic), Hn, An)
             times, ok, J = [], [], []
             for k, ((q, c0), (lbx, ubx)) in enumerate(zip(data, bounds, strict=True)):
                 t0 = time.perf_counter()
-                out = S(h=H, a=A, g=q, lbx=lbx, ubx=ubx, lba=-c0, uba=-c0)
+                out = S(h=h, a=a, g=q, lbx=lbx, ubx=ubx, lba=-c0, uba=-c0)
                 times.append(time.perf_counter() - t0)
                 ok.append(bool(S.stats()["success"]))
                 J.append(objective(np.array(out["x"]).ravel(), k))

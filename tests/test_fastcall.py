@@ -15,8 +15,11 @@ from hypothesis import strategies as st
 from tcu_lib.control import MPC
 from tcu_lib.control.fastcall import BufferedFunction
 from tcu_lib.control.prediction import PredictionModel
-from tcu_lib.control.qp import qp_solver
+from tcu_lib.control.qp import QP_SOLVERS, qp_solver
+from tcu_lib.loop.references import BENCHMARK_STEPS
+from tcu_lib.loop.simulate import run_closed_loop
 from tcu_lib.models.linear import LinearModel
+from tcu_lib.plant import TCUPlant
 
 LIN = LinearModel(a=0.4, b_h=0.7, b_c=-2.0, Q=np.diag([1e-3, 1e-3]), R=0.01)  # as in tests/test_mpc.py
 
@@ -78,24 +81,35 @@ def test_named_call_takes_defaults_like_the_plain_call():
     np.testing.assert_allclose(got["x"], [3.0, -1.0], atol=1e-7)
 
 
-def test_qp_solver_through_the_buffer_equals_the_plain_call():
-    """qpOASES keeps its working set between calls in the memory of the call: a sequence of closed-loop
-    problems solved through the buffer gives the plain call's numbers when each route has one memory."""
-    mpc = MPC(LIN, qp_solver="qpoases")
-    solver = mpc._solver_cold
-    plain = qp_solver("twin", "qpoases", mpc.ocp.nlp).function  # its own plain Function, its own memory
-    eq = mpc.equilibrium(45.0)
-    lbx, ubx = mpc.ocp.bounds(False, eq)
-    rng = np.random.default_rng(3)
-    for _ in range(8):
-        x = np.array([40.0, 40.0]) + rng.normal(0.0, 1.0, 2)
-        args = {"x0": mpc.ocp.guess(x, np.tile(eq.u, (mpc.horizon, 1)), eq, False),
-                "p": mpc.ocp.param(x, 45.0, eq.x, mpc.rho, 1.0), "lbx": lbx, "ubx": ubx, "lbg": 0.0,
-                "ubg": 0.0}
-        got, ref = solver(**args), plain(**args)
+@pytest.mark.parametrize("solver", QP_SOLVERS)
+def test_qp_solver_equals_the_plain_call_along_a_closed_loop(solver):
+    """qpOASES keeps its working set between calls in the memory of the call, and a buffer keeps its work
+    memory too (hpipm's conic returns other plans behind a reused buffer: module notes). The problems of 100
+    closed-loop ticks, with reference steps, solved by ``MPC(qp_solver=...)``'s solver and again, in the
+    same order, by a plain twin with its own memory: the same numbers to the bit."""
+    mpc = MPC(LIN, qp_solver=solver)
+    calls: list[tuple[dict, dict, int]] = []
+    inner = mpc._solver_cold
+
+    class Recording:
+        def __call__(self, **args):
+            out = inner(**args)
+            calls.append(({k: np.array(v, dtype=float) for k, v in args.items()},
+                          {k: np.array(v).ravel() for k, v in out.items()}, inner.stats()["iter_count"]))
+            return out
+
+        def stats(self):
+            return inner.stats()
+
+    mpc._solver_cold = Recording()
+    run_closed_loop(TCUPlant(seed=1, T0=40.0), mpc, BENCHMARK_STEPS, 600)
+    assert len(calls) == 100
+    twin = qp_solver("twin", solver, mpc.ocp.nlp).function  # a plain Function with its own memory
+    for args, got, iters in calls:
+        ref = twin(**args)
         for k in ("x", "f", "lam_x", "lam_g"):
             assert np.array_equal(got[k], np.array(ref[k]).ravel()), k
-        assert solver.stats()["success"] and solver.stats()["iter_count"] == plain.stats()["iter_count"]
+        assert iters == twin.stats()["iter_count"]
 
 
 def test_prediction_model_on_numpy_equals_casadi():
@@ -125,6 +139,27 @@ def test_errors_name_the_function_and_the_input():
     sparse = ca.Function("sp", [x], [ca.diag(x)])
     with pytest.raises(ValueError, match=r"output 'o0' of 'sp' is sparse \(3 of 9 entries\)"):
         BufferedFunction(sparse)
+    D = ca.SX.sym("D", ca.Sparsity.diag(3))
+    fd = BufferedFunction(ca.Function("fd", [D], [D @ np.ones(3)], ["D"], ["y"]))
+    with pytest.raises(ValueError, match=r"fd: input 'D' is sparse \(3 of 9 entries\); the value has "
+                                         r"nonzeros outside its pattern"):
+        fd(np.ones((3, 3)))
+
+
+def test_a_sparse_input_takes_the_full_matrix():
+    """A lower-triangular pattern (not symmetric, so a row-major pick of the nonzeros would take the wrong
+    entries) and a numpy matrix that is zero above the diagonal: the plain call's numbers."""
+    pattern = ca.Sparsity.lower(3)
+    L, v = ca.SX.sym("L", pattern), ca.SX.sym("v", 3)
+    f = ca.Function("fl", [L, v], [L @ v, ca.sum1(ca.sum2(L))], ["L", "v"], ["Lv", "s"])
+    fast = BufferedFunction(f)
+    M = np.tril(np.arange(1.0, 10.0).reshape(3, 3))
+    vec = np.array([1.0, -2.0, 0.5])
+    nonzeros = [M[r, c] for c in range(3) for r in range(c, 3)]  # CasADi's order: column by column
+    for a, b in zip(fast(M, vec), _plain(f, ca.DM(pattern, nonzeros), vec), strict=True):
+        assert np.array_equal(a, b)
+    np.testing.assert_array_equal(fast(M, vec)[0], M @ vec)
+    assert fast(L=M, v=vec)["s"][0] == M.sum()
 
 
 def test_a_failed_evaluation_raises_as_the_plain_call_does():

@@ -13,6 +13,15 @@ memory of a call): the buffer has its own memory, so a solver must be called thr
 
 A buffer is one memory of the function: it must not be used from two threads at once (each MPC owns its
 own).
+
+Not every CasADi plugin is safe behind a reused buffer. A plain call hands the function freshly zeroed work
+memory; a buffer keeps its work memory from one call to the next. CasADi's ``hpipm`` conic depends on the
+former: through one buffer, the linear MPC's condensed QPs of ``benchmarks/bench_qp.py`` came out different
+from the 14th problem of the closed-loop sequence on (plans up to 1 apart, reported successful, objectives
+off by 3.2), while a fresh buffer per call matched the plain call. qpOASES, DAQP, OSQP and PROXQP on the same
+400 problems, the SX functions and the ``sqpmethod`` of eq. (15) on 300 references gave the plain call's
+numbers to the bit. So only those go through buffers here (``tests/test_fastcall.py`` checks the ones the
+library uses); hpipm keeps the plain call.
 """
 
 from __future__ import annotations
@@ -29,31 +38,40 @@ class BufferedFunction:
     Parameters
     ----------
     function : casadi.Function
-        With dense inputs and outputs (CasADi's buffer reads and writes the nonzeros; a dense matrix is
-        stored column by column, as ``numpy.ravel(order="F")``).
+        With dense outputs (CasADi's buffer holds the nonzeros; a dense matrix is stored column by column, as
+        ``numpy.ravel(order="F")``). A sparse input takes a full numpy matrix whose entries outside its
+        pattern are zero (the qpOASES Hessian of a problem with slacks, say).
 
     Raises
     ------
     ValueError
-        An input or output of ``function`` is sparse.
+        An output of ``function`` is sparse.
     """
 
     def __init__(self, function: ca.Function):
         name = function.name()
-        for kind, n, sparsity, names in (("input", function.n_in(), function.sparsity_in, function.name_in),
-                                         ("output", function.n_out(), function.sparsity_out,
-                                          function.name_out)):
-            for i in range(n):
-                if not sparsity(i).is_dense():
-                    raise ValueError(f"BufferedFunction: {kind} {names(i)!r} of {name!r} is sparse "
-                                     f"({sparsity(i).nnz()} of {sparsity(i).numel()} entries); only dense "
-                                     "inputs and outputs map onto a numpy array")
+        for i in range(function.n_out()):
+            sp = function.sparsity_out(i)
+            if not sp.is_dense():
+                raise ValueError(f"BufferedFunction: output {function.name_out(i)!r} of {name!r} is sparse "
+                                 f"({sp.nnz()} of {sp.numel()} entries); only dense outputs map onto a numpy "
+                                 "array")
         self.function, self.name = function, name
         self.names_in, self.names_out = list(function.name_in()), list(function.name_out())
         self._index_in = {n: i for i, n in enumerate(self.names_in)}
         n_in, n_out = function.n_in(), function.n_out()
         self._shapes_in = [tuple(function.size_in(i)) for i in range(n_in)]
-        self._defaults = [np.full(function.numel_in(i), function.default_in(i)) for i in range(n_in)]
+        # sparse inputs: the positions of their nonzeros in the column-major full matrix, and a mask of the
+        # other positions (which must hold zeros)
+        self._pattern: dict[int, tuple[np.ndarray, np.ndarray]] = {}
+        for i in range(n_in):
+            sp = function.sparsity_in(i)
+            if not sp.is_dense():
+                nz = np.array(sp.find(), dtype=int)
+                outside = np.ones(sp.numel(), dtype=bool)
+                outside[nz] = False
+                self._pattern[i] = (nz, outside)
+        self._defaults = [np.full(function.nnz_in(i), function.default_in(i)) for i in range(n_in)]
         self._in = [d.copy() for d in self._defaults]
         self._out = [np.zeros(function.numel_out(i)) for i in range(n_out)]
         self._buffer, self._trigger = function.buffer()
@@ -66,12 +84,20 @@ class BufferedFunction:
 
     def _put(self, i: int, value: Any) -> None:
         """Copy ``value`` into input ``i``: its shape, a vector of the same length in any orientation, or a
-        scalar for every entry (CasADi's rules)."""
+        scalar for every entry (CasADi's rules); for a sparse input a full matrix, zero outside the
+        pattern."""
         target, shape = self._in[i], self._shapes_in[i]
         v = np.asarray(value, dtype=float)
-        vector = min(shape) == 1 and v.size == target.size and max(v.shape, default=1) == v.size
+        vector = min(shape) == 1 and v.size == shape[0] * shape[1] and max(v.shape, default=1) == v.size
         if v.shape == shape or vector:
-            target[:] = v.ravel(order="F")  # CasADi stores a matrix column by column
+            flat = v.ravel(order="F")  # CasADi stores a matrix column by column
+            if i in self._pattern:
+                nz, outside = self._pattern[i]
+                if flat[outside].any():
+                    raise ValueError(f"{self.name}: input {self.names_in[i]!r} is sparse ({len(nz)} of "
+                                     f"{flat.size} entries); the value has nonzeros outside its pattern")
+                flat = flat[nz]
+            target[:] = flat
         elif v.size == 1:
             target[:] = float(v.ravel()[0])
         else:

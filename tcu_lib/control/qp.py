@@ -39,6 +39,9 @@ from .fastcall import BufferedFunction
 #: QP solvers of CasADi's ``conic`` interface that solve the linear MPC's QP (tests compare each with IPOPT).
 QP_SOLVERS = ("hpipm", "qpoases")
 
+#: QP solvers called on numpy buffers (:mod:`tcu_lib.control.fastcall`; not hpipm, see there).
+_BUFFERED = ("qpoases",)
+
 _OPTIONS: dict[str, dict[str, Any]] = {
     "hpipm": {},
     "qpoases": {"printLevel": "none"},
@@ -69,28 +72,30 @@ class QPSolver:
     """A CasADi ``qpsol`` called like ``nlpsol`` (``solver(**args)``, :meth:`stats`), whose first call (where
     qpOASES creates its problem and prints its banner) runs under :func:`quiet_stdout`.
 
-    Calls go through :class:`~tcu_lib.control.fastcall.BufferedFunction` (numpy arrays in and out): the
-    conversions of a plain call cost about 0.1 ms per solve, half of qpOASES' own time on this problem.
-    Every call uses the buffer's memory, where qpOASES keeps its state between solves.
+    qpOASES is called through :class:`~tcu_lib.control.fastcall.BufferedFunction` (numpy arrays in and
+    out): the conversions of a plain call cost about 0.1 ms per solve, half of qpOASES' own time on this
+    problem; every call uses the buffer's memory, where qpOASES keeps its state between solves. hpipm keeps
+    the plain call: behind a reused buffer CasADi's hpipm interface returns wrong plans (module notes of
+    :mod:`~tcu_lib.control.fastcall`).
     """
 
     def __init__(self, name: str, solver: str, nlp: dict):
         opts = {"print_time": False, "error_on_fail": False, **_OPTIONS[solver]}
         with quiet_stdout():
             self.function = ca.qpsol(name, solver, nlp, opts)
-        self._fast = BufferedFunction(self.function)
+        self._call: Any = BufferedFunction(self.function) if solver in _BUFFERED else self.function
         self._called = False
 
     def __call__(self, **args: Any) -> dict:
         if self._called:
-            return self._fast(**args)
+            return self._call(**args)
         with quiet_stdout():
-            out = self._fast(**args)
+            out = self._call(**args)
         self._called = True
         return out
 
     def stats(self) -> dict:
-        return self._fast.stats()
+        return self._call.stats()
 
 
 def qp_solver(name: str, solver: str, nlp: dict) -> QPSolver:
