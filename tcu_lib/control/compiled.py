@@ -354,7 +354,9 @@ class CompiledSolver:
         y = np.concatenate([[p[nx - 3]], Y])
         Um = U.reshape(Np, 2)
         stage = float(((y[:Np] - r) ** 2).sum() + ocp.lam * Um.sum())
-        x_N = np.column_stack([Y[Np - N:], Um[Np - N:]]).ravel()
+        last = np.empty((N, 3))  # eq. (7): [y, u_heat, u_cool] of each of the last N stages
+        last[:, 0], last[:, 1:] = Y[Np - N:], Um[Np - N:]
+        x_N = last.ravel()
         status = STATUS.get(int(code), "unknown")
         self._stats = {"return_status": status, "success": code == 0, "iter_count": int(info[1]),
                        "mu": float(info[2]), "dual_inf": float(info[3]), "primal_inf": float(info[4]),

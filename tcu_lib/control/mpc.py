@@ -585,7 +585,7 @@ class MPC:
         """MPCSolution from an nlpsol result, with the finiteness and terminal checks."""
         Np, V, G = self.horizon, self.ocp.V, self.ocp.G
         ok = sol is not None and status in SUCCESS_STATUSES
-        U, y, xN = np.full((Np, 2), np.nan), np.full(Np + 1, np.nan), np.full(self.m.nx, np.nan)
+        U = y = xN = None  # NaN unless the solver returned finite numbers
         stage = pen = viol = lam_term = math.nan
         w = lam_x = lam_g = None
         if sol is not None:
@@ -598,17 +598,22 @@ class MPC:
                 else:
                     y, xN, stage_, pen_ = self._evaluate(w, p)
                     stage, pen = float(stage_[0]), float(pen_[0])
-                viol = float(np.max(np.abs(xN - eq.x)))
+                viol = float(np.abs(xN - eq.x).max())
             if np.isfinite(lam_g).all():
                 lam = lam_g[G.slices["term"]]
                 lam = lam if len(lam) == len(self.ocp.soft) else lam[self.ocp.soft]  # the softened rows
-                lam_term = float(np.max(np.abs(lam), initial=0.0))
+                lam_term = float(np.abs(lam).max(initial=0.0))
             # one test of every entry (a tick's solve is ~1 ms; six separate tests cost 20 us of it)
-            finite = (bool(np.isfinite(np.concatenate([w, lam_x, lam_g, U.ravel(), y, xN])).all())
+            finite = (U is not None
+                      and bool(np.isfinite(np.concatenate([w, lam_x, lam_g, U.ravel(), y, xN])).all())
                       and math.isfinite(stage + viol))
             if ok and not finite:
                 status, ok = "nonfinite_solution", False
-        u0 = np.clip(U[0], 0.0, 1.0)
+        if U is None:
+            U = np.full((Np, 2), np.nan)
+        y = np.full(Np + 1, np.nan) if y is None else y
+        xN = np.full(self.m.nx, np.nan) if xN is None else xN
+        u0 = U[0].clip(0.0, 1.0)
         return MPCSolution(u0=u0, u_plan=U, y_plan=y, x_terminal=xN, objective=stage, penalty=pen,
                            status=status, success=ok,
                            iterations=iters, solve_time=math.nan, terminal_violation=viol,
