@@ -17,7 +17,7 @@ Rows, all in this process:
   before the buffers): the price of CasADi's conversions;
 * ``condensed, <solver>``: the same condensed QP in the 60 inputs and 4 terminal slacks, with H and A
   evaluated once (H is constant; only the gradient and the terminal rows' bounds depend on the tick):
-  qpOASES (active set, hot start), hpipm (interior point, dense), DAQP (dual active set; H is only
+  qpOASES (active set), hpipm (interior point, dense; a plain call), DAQP (dual active set; H is only
   semidefinite, rank 30 in 60 inputs, so DAQP needs its proximal iterations, ``eps_prox`` 1e-4), OSQP and
   PROXQP (first-order / proximal; tolerances 1e-9);
 * ``stagewise, hpipm``: the problem with the states as variables in HPIPM's stage order

@@ -83,8 +83,8 @@ def test_named_call_takes_defaults_like_the_plain_call():
 
 @pytest.mark.parametrize("solver", QP_SOLVERS)
 def test_qp_solver_equals_the_plain_call_along_a_closed_loop(solver):
-    """qpOASES keeps its working set between calls in the memory of the call, and a buffer keeps its work
-    memory too (hpipm's conic returns other plans behind a reused buffer: module notes). The problems of 100
+    """A buffer keeps its memory and work memory between calls (hpipm's conic returns other plans behind a
+    reused buffer: module notes), a plain call gets fresh work memory. The problems of 100
     closed-loop ticks, with reference steps, solved by ``MPC(qp_solver=...)``'s solver and again, in the
     same order, by a plain twin with its own memory: the same numbers to the bit."""
     mpc = MPC(LIN, qp_solver=solver)

@@ -7,21 +7,21 @@ of the model at the current state, the evaluation of the plan), so the conversio
 solver's own work. :class:`BufferedFunction` hands CasADi preallocated numpy arrays once (CasADi reads the
 inputs from and writes the results into their memory) and copies values in and out per call.
 
-The numbers are the same as ``function(...)``'s: the same compiled code runs on the same doubles. One
-difference matters for solvers that keep state between calls (qpOASES keeps its last working set in the
-memory of a call): the buffer has its own memory, so a solver must be called through one route only.
+The numbers are the same as ``function(...)``'s: the same compiled code runs on the same doubles. A buffer
+has a memory of its own, so a solver that kept state between calls in the memory of a call would see only
+the calls made through that buffer: call a solver through one route only.
 
 A buffer is one memory of the function: it must not be used from two threads at once (each MPC owns its
 own).
 
 Not every CasADi plugin is safe behind a reused buffer. A plain call hands the function freshly zeroed work
-memory; a buffer keeps its work memory from one call to the next. CasADi's ``hpipm`` conic depends on the
-former: through one buffer, the linear MPC's condensed QPs of ``benchmarks/bench_qp.py`` came out different
-from the 14th problem of the closed-loop sequence on (plans up to 1 apart, reported successful, objectives
-off by 3.2), while a fresh buffer per call matched the plain call. qpOASES, DAQP, OSQP and PROXQP on the same
-400 problems, the SX functions and the ``sqpmethod`` of eq. (15) on 300 references gave the plain call's
-numbers to the bit. So only those go through buffers here (``tests/test_fastcall.py`` checks the ones the
-library uses); hpipm keeps the plain call.
+memory; a buffer keeps its work memory from one call to the next. CasADi's ``hpipm`` conic apparently
+depends on the former: through one buffer, the linear MPC's condensed QPs of ``benchmarks/bench_qp.py``
+came out different from the 14th problem of the closed-loop sequence on (plans up to 1 apart, reported
+successful, objectives off by 3.2), while a fresh buffer per call matched the plain call. qpOASES, DAQP,
+OSQP and PROXQP on the same 400 problems, the SX functions and the ``sqpmethod`` of eq. (15) on 300
+references gave the plain call's numbers to the bit. So only those go through buffers here
+(``tests/test_fastcall.py`` checks the ones the library uses); hpipm keeps the plain call.
 """
 
 from __future__ import annotations

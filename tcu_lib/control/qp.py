@@ -73,10 +73,9 @@ class QPSolver:
     qpOASES creates its problem and prints its banner) runs under :func:`quiet_stdout`.
 
     qpOASES is called through :class:`~tcu_lib.control.fastcall.BufferedFunction` (numpy arrays in and
-    out): the conversions of a plain call cost about 0.1 ms per solve, half of qpOASES' own time on this
-    problem; every call uses the buffer's memory, where qpOASES keeps its state between solves. hpipm keeps
-    the plain call: behind a reused buffer CasADi's hpipm interface returns wrong plans (module notes of
-    :mod:`~tcu_lib.control.fastcall`).
+    out), every call through the same buffer: the conversions of a plain call cost about 0.1 ms per solve,
+    half of qpOASES' own time on this problem. hpipm keeps the plain call: behind a reused buffer CasADi's
+    hpipm interface returns wrong plans (module notes of :mod:`~tcu_lib.control.fastcall`).
     """
 
     def __init__(self, name: str, solver: str, nlp: dict):
