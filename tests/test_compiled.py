@@ -340,8 +340,8 @@ def test_a_compiler_with_arguments_builds_its_own_library(tmp_path, monkeypatch)
 
 
 def test_nonfinite_state_and_model_output_are_refused_before_the_solver(pair):
-    """A NaN in the state, and a finite but absurd state whose stage cost overflows (the compiled rollout's
-    check, as the IPOPT path's): no solve is made."""
+    """A NaN in the state, and a finite but absurd state whose stage cost overflows (the same check of the
+    model at the state as the IPOPT path's): no solve is made."""
     comp = pair[1]
     x = comp.equilibrium(50.0).x.copy()
     x[-3] = np.nan

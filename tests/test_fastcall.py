@@ -12,16 +12,25 @@ import pytest
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
+from tcu_lib import paths
 from tcu_lib.control import MPC
+from tcu_lib.control.equilibrium import EquilibriumSolver
 from tcu_lib.control.fastcall import BufferedFunction
 from tcu_lib.control.prediction import PredictionModel
 from tcu_lib.control.qp import QP_SOLVERS, qp_solver
 from tcu_lib.loop.references import BENCHMARK_STEPS
 from tcu_lib.loop.simulate import run_closed_loop
 from tcu_lib.models.linear import LinearModel
+from tcu_lib.models.nnarx import NNARX
 from tcu_lib.plant import TCUPlant
 
 LIN = LinearModel(a=0.4, b_h=0.7, b_c=-2.0, Q=np.diag([1e-3, 1e-3]), R=0.01)  # as in tests/test_mpc.py
+
+
+@pytest.fixture(scope="module")
+def nn() -> NNARX:
+    """The study's committed NNARX (a real trained network)."""
+    return NNARX.load(paths.MODELS / "nnarx.json")
 
 
 def _matrix_function() -> ca.Function:
@@ -52,7 +61,7 @@ def test_positional_call_equals_the_plain_call(vals):
     assert np.array_equal(fast(M, 2.0, s)[0], _plain(f, M, 2.0 * np.ones(3), s)[0])
 
 
-def test_outputs_are_copies_and_inputs_do_not_leak_between_calls():
+def test_outputs_are_copies():
     f = _matrix_function()
     fast = BufferedFunction(f)
     M = np.arange(6.0).reshape(2, 3)
@@ -102,23 +111,68 @@ def test_qp_solver_equals_the_plain_call_along_a_closed_loop(solver):
             return inner.stats()
 
     mpc._solver_cold = Recording()
-    run_closed_loop(TCUPlant(seed=1, T0=40.0), mpc, BENCHMARK_STEPS, 600)
-    assert len(calls) == 100
+    run_closed_loop(TCUPlant(seed=1, T0=40.0), mpc, BENCHMARK_STEPS, 300)
+    # a failing solve in the middle (the hard terminal equality 40 K away: infeasible), then the rest: what
+    # a failure leaves in the buffer must not reach the next solve
+    eq = mpc.equilibrium(80.0)
+    lbx, ubx = mpc.ocp.bounds(True, eq)
+    x = np.array([40.0, 40.0])
+    mpc._solver_cold(x0=np.zeros(mpc.ocp.V.n), p=mpc.ocp.param(x, 80.0, eq.x, mpc.rho, 1.0), lbx=lbx,
+                     ubx=ubx, lbg=0.0, ubg=0.0)
+    assert not inner.stats()["success"]
+    run_closed_loop(TCUPlant(seed=2, T0=45.0), mpc, BENCHMARK_STEPS, 300)
+    assert len(calls) == 101
     twin = qp_solver("twin", solver, mpc.ocp.nlp).function  # a plain Function with its own memory
-    for args, got, iters in calls:
+    for n, (args, got, iters) in enumerate(calls):
         ref = twin(**args)
+        assert twin.stats()["success"] == (n != 50)
         for k in ("x", "f", "lam_x", "lam_g"):
-            assert np.array_equal(got[k], np.array(ref[k]).ravel()), k
+            assert np.array(ref[k]).ravel().tobytes() == got[k].tobytes(), k
         assert iters == twin.stats()["iter_count"]
+    # the routing: qpOASES on a buffer, hpipm on the plain call (module notes)
+    assert isinstance(inner._call, BufferedFunction) == (solver == "qpoases")
 
 
-def test_prediction_model_on_numpy_equals_casadi():
+def test_prediction_model_on_numpy_equals_casadi(nn):
+    """f, g (both models) and eta (the NNARX, the study's committed network) to the bit."""
     m = PredictionModel(LIN)
     x, u = np.array([41.5, 39.25]), np.array([0.3, 0.0])
-    assert np.array_equal(m.f_of(x, u), np.array(m.f(x, u)).ravel())
+    assert m.f_of(x, u).tobytes() == np.array(m.f(x, u)).ravel().tobytes()
     assert m.y_of(x) == float(m.g(x))
     with pytest.raises(ValueError, match="only an NNARX has eta"):
         m.steady_residual(40.0, u)
+    m = PredictionModel(nn)
+    rng = np.random.default_rng(5)
+    for _ in range(20):
+        y, u = rng.uniform(30.0, 70.0), rng.uniform(0.0, 1.0, 2)
+        x = m.x_of(y, u) + rng.normal(0.0, 1.0, m.nx)
+        assert m.f_of(x, u).tobytes() == np.array(m.f(x, u)).ravel().tobytes()
+        assert m.y_of(x) == float(m.g(x))
+        assert m.steady_residual(y, u) == float(m.eta(m.x_of(y, u), u)) - y
+
+
+def test_equilibrium_and_plan_evaluation_equal_plain_calls(nn):
+    """Eq. (15) on its SQP solvers and Newton polish through buffers against the same solver with plain
+    CasADi calls, from 12 references (reachable or not); the MPC's evaluation of a plan against
+    ``OCP.evaluate`` called the plain way: the same bytes."""
+    fast = EquilibriumSolver(nn, nlp_solver="sqp")
+    plain = EquilibriumSolver(nn, nlp_solver="sqp")
+    assert fast._sqp is not None
+    plain._sqp = (fast._sqp[0].function, fast._sqp[1].function)  # the same Functions, called plainly
+    plain._h = fast._h.function
+    for r in np.linspace(20.0, 95.0, 12):
+        a, b = fast.solve(r), plain.solve(r)
+        for k in ("x", "u"):
+            assert getattr(a, k).tobytes() == getattr(b, k).tobytes(), (r, k)
+        assert (a.y, a.cost, a.gap, a.reachable) == (b.y, b.cost, b.gap, b.reachable)
+    mpc = MPC(nn)
+    x = mpc.equilibrium(45.0).x
+    for r in (45.0, 52.0, 38.0):
+        sol = mpc.solve(x, r)
+        p = mpc.ocp.param(x, r, sol.equilibrium.x, mpc.rho, 1.0)
+        y, x_N, stage, pen = (np.array(v).ravel() for v in mpc.ocp.evaluate(sol.w, p))
+        assert sol.y_plan.tobytes() == y.tobytes() and sol.x_terminal.tobytes() == x_N.tobytes()
+        assert (sol.objective, sol.penalty) == (float(stage[0]), float(pen[0]))
 
 
 def test_errors_name_the_function_and_the_input():
@@ -135,6 +189,10 @@ def test_errors_name_the_function_and_the_input():
         fast(M=M, w=1.0)
     with pytest.raises(ValueError, match="either by position or by name"):
         fast(M, v=np.zeros(3))
+    with pytest.raises(ValueError, match=r"mf: input 'v' must be numbers, got None"):
+        fast(M, None, 0.0)
+    with pytest.raises(ValueError, match=r"mf: input 's' must be numbers, got '1.5'"):
+        fast(M=M, v=np.zeros(3), s="1.5")
     x = ca.SX.sym("x", 3)
     sparse = ca.Function("sp", [x], [ca.diag(x)])
     with pytest.raises(ValueError, match=r"output 'o0' of 'sp' is sparse \(3 of 9 entries\)"):

@@ -2,8 +2,8 @@
 
 Calling a CasADi :class:`~casadi.Function` from Python converts every numpy argument to a ``DM`` and every
 result back: about 20 us per argument and 10 us per result on these machines (measured against a 0.2 us
-evaluation of the linear model's f). A linear MPC tick makes four such calls (the QP of eq. 16, the check
-of the model at the current state, the evaluation of the plan), so the conversions cost more than the QP
+evaluation of the linear model's f). A linear MPC tick made four such calls (the QP of eq. 16, f and g for the
+check of the model at the current state, the evaluation of the plan), so the conversions cost more than the QP
 solver's own work. :class:`BufferedFunction` hands CasADi preallocated numpy arrays once (CasADi reads the
 inputs from and writes the results into their memory) and copies values in and out per call.
 
@@ -11,8 +11,10 @@ The numbers are the same as ``function(...)``'s: the same compiled code runs on 
 has a memory of its own, so a solver that kept state between calls in the memory of a call would see only
 the calls made through that buffer: call a solver through one route only.
 
-A buffer is one memory of the function: it must not be used from two threads at once (each MPC owns its
-own).
+A buffer is one memory of the function: it must not be used from two threads at once (a thread switch
+between copying the inputs in and evaluating would mix two calls). Each MPC builds its own
+:class:`~tcu_lib.control.prediction.PredictionModel`, OCP and solvers, and only the compiled solver's copies
+run on threads (:mod:`tcu_lib.control.starts`); an object holding a buffer cannot be deep-copied or pickled.
 
 Not every CasADi plugin is safe behind a reused buffer. A plain call hands the function freshly zeroed work
 memory; a buffer keeps its work memory from one call to the next. CasADi's ``hpipm`` conic apparently
@@ -87,6 +89,8 @@ class BufferedFunction:
         scalar for every entry (CasADi's rules); for a sparse input a full matrix, zero outside the
         pattern."""
         target, shape = self._in[i], self._shapes_in[i]
+        if value is None or isinstance(value, str | bytes):  # np.asarray would make NaN of None, parse "1"
+            raise ValueError(f"{self.name}: input {self.names_in[i]!r} must be numbers, got {value!r}")
         v = np.asarray(value, dtype=float)
         vector = min(shape) == 1 and v.size == shape[0] * shape[1] and max(v.shape, default=1) == v.size
         if v.shape == shape or vector:
@@ -105,6 +109,8 @@ class BufferedFunction:
                              f"shape {v.shape}")
 
     def _run(self) -> None:
+        for o in self._out:  # as a plain call's results start: an output a plugin leaves unwritten reads 0
+            o.fill(0.0)
         # raises CasADi's RuntimeError where a plain call raises; a solver that fails with error_on_fail False
         # returns normally, as in a plain call (ret() is nonzero then, and ignored as there)
         self._trigger()

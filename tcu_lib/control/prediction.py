@@ -94,7 +94,8 @@ class PredictionModel:
         self.model = model
         fns = model.to_casadi()
         self.f, self.g, self.eta = fns["f"], fns["g"], fns.get("eta")
-        # f and g on numpy arrays without CasADi's per-call conversions (one buffer each: not thread-safe)
+        # f and g on numpy arrays without CasADi's per-call conversions (one buffer each: a PredictionModel
+        # is not for several threads at once, and cannot be deep-copied; tcu_lib.control.fastcall)
         self._f_np, self._g_np = BufferedFunction(self.f), BufferedFunction(self.g)
         self._eta_np = BufferedFunction(self.eta) if self.eta is not None else None
         self.nx, self.nu = int(model.nx), 2

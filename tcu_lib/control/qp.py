@@ -72,10 +72,11 @@ class QPSolver:
     """A CasADi ``qpsol`` called like ``nlpsol`` (``solver(**args)``, :meth:`stats`), whose first call (where
     qpOASES creates its problem and prints its banner) runs under :func:`quiet_stdout`.
 
-    qpOASES is called through :class:`~tcu_lib.control.fastcall.BufferedFunction` (numpy arrays in and
-    out), every call through the same buffer: the conversions of a plain call cost about 0.1 ms per solve,
-    half of qpOASES' own time on this problem. hpipm keeps the plain call: behind a reused buffer CasADi's
-    hpipm interface returns wrong plans (module notes of :mod:`~tcu_lib.control.fastcall`).
+    qpOASES is called through :class:`~tcu_lib.control.fastcall.BufferedFunction` (numpy arrays in and out),
+    every call through the same buffer: the conversions of a plain call cost about 0.08 ms per solve (0.37
+    against 0.28 ms in ``benchmarks/bench_qp.py``), 40 % of qpOASES' own time on this problem. hpipm keeps the
+    plain call: behind a reused buffer CasADi's hpipm interface returns wrong plans (module notes of
+    :mod:`~tcu_lib.control.fastcall`).
     """
 
     def __init__(self, name: str, solver: str, nlp: dict):
