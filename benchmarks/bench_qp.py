@@ -169,27 +169,19 @@ def main() -> None:
                      "res": float(np.nanmax(np.where(np.isfinite(res), res, np.inf)))})
         print(f"  {label:32s} median {rows[-1]['median']:.3f} ms", flush=True)
 
-    # baseline: the MPC's own qpsol of the NLP, as each tick calls it
-    qp = MPC(LINEAR, qp_solver="qpoases")._solver_cold
-    times, ok, J = [], [], []
-    for k, (lbx, ubx) in enumerate(bounds):
-        t0 = time.perf_counter()
-        sol = qp(x0=np.zeros(ocp.V.n), p=params[k], lbx=lbx, ubx=ubx, lbg=0.0, ubg=0.0)
-        times.append(time.perf_counter() - t0)
-        ok.append(bool(qp.stats()["success"]))
-        J.append(objective(np.array(sol["x"]).ravel(), k))
-    record("MPC path (qpsol, qpOASES)", times, ok, J)
-
-    plain = MPC(LINEAR, qp_solver="qpoases")._solver_cold.function  # its own memory, never called yet
-    times, ok, J = [], [], []
-    with quiet_stdout():  # qpOASES' banner at its first solve
-        for k, (lbx, ubx) in enumerate(bounds):
-            t0 = time.perf_counter()
-            sol = plain(x0=np.zeros(ocp.V.n), p=params[k], lbx=lbx, ubx=ubx, lbg=0.0, ubg=0.0)
-            times.append(time.perf_counter() - t0)
-            ok.append(bool(plain.stats()["success"]))
-            J.append(objective(np.array(sol["x"]).ravel(), k))
-    record("MPC path, plain call", times, ok, J)
+    # baseline: the MPC's own qpsol of the NLP, as each tick calls it (numpy buffers); then the same qpsol
+    # called the plain way, on a solver of its own (its own memory, never called yet)
+    for label, qp in (("MPC path (qpsol, qpOASES)", MPC(LINEAR, qp_solver="qpoases")._solver_cold),
+                      ("MPC path, plain call", MPC(LINEAR, qp_solver="qpoases")._solver_cold.function)):
+        times, ok, J = [], [], []
+        with quiet_stdout():  # qpOASES' banner at the plain function's first solve
+            for k, (lbx, ubx) in enumerate(bounds):
+                t0 = time.perf_counter()
+                sol = qp(x0=np.zeros(ocp.V.n), p=params[k], lbx=lbx, ubx=ubx, lbg=0.0, ubg=0.0)
+                times.append(time.perf_counter() - t0)
+                ok.append(bool(qp.stats()["success"]))
+                J.append(objective(np.array(sol["x"]).ravel(), k))
+        record(label, times, ok, J)
 
     H, A, at_zero = condensed_data(mpc)
     Hn, An = np.array(H), np.array(A)  # full matrices, zero outside the patterns the solvers are built with
