@@ -31,6 +31,7 @@ typedef double vd __attribute__((vector_size(32)));
 #else
 typedef double vd __attribute__((vector_size(16)));
 #endif
+#define VL ((int)(sizeof(vd) / sizeof(double))) /* doubles per short vector */
 
 typedef struct {
     int N, Np, nh, nz;          /* window, horizon, hidden units, nz = 3N + 2 */
@@ -50,6 +51,7 @@ typedef struct {
     double *zl, *zu, *zp, *zm, *nu, *grad, *yT, *r1, *cv, *dk;
     /* scratch of simulate (z) and of one Newton step */
     double *z, *w_cval, *w_D, *w_G, *w_e, *w_b2, *w_r2, *w_cnu, *w_ctrial, *w_spc, *w_smc, *w_T;
+    double *w_X, *w_cj;         /* right-hand sides interleaved by lanes (chol_solve_many), J' G products */
     int *w_piv;
 } Prob;
 
@@ -63,7 +65,8 @@ static size_t arrays(Prob *P, double **out[MAX_ARRAYS]) {
                        &P->dzl, &P->dzu, &P->zl, &P->zu, &P->grad, &P->dsp, &P->dsm, &P->dnu, &P->dzp,
                        &P->dzm, &P->zp, &P->zm, &P->nu, &P->yT, &P->r1, &P->cv, &P->dk, &P->z, &P->w_cval,
                        &P->w_D, &P->w_G,
-                       &P->w_e, &P->w_b2, &P->w_r2, &P->w_cnu, &P->w_ctrial, &P->w_spc, &P->w_smc, &P->w_T};
+                       &P->w_e, &P->w_b2, &P->w_r2, &P->w_cnu, &P->w_ctrial, &P->w_spc, &P->w_smc, &P->w_T,
+                       &P->w_X, &P->w_cj};
     size_t n = sizeof(list) / sizeof(list[0]);
     for (size_t k = 0; k < n && k < MAX_ARRAYS; k++) out[k] = list[k];
     return n < MAX_ARRAYS ? n : MAX_ARRAYS;
@@ -128,10 +131,11 @@ void *nip_create(int N, int Np, int nh, const double *A, const double *c, const 
     P->dk = (double *)xcalloc(nu, sizeof(double));
     P->z = (double *)xcalloc(nz, sizeof(double));
     double **work[] = {&P->w_cval, &P->w_D, &P->w_G, &P->w_e, &P->w_b2, &P->w_r2, &P->w_cnu, &P->w_ctrial,
-                       &P->w_spc, &P->w_smc};
+                       &P->w_spc, &P->w_smc, &P->w_cj};
     for (size_t k = 0; k < sizeof(work) / sizeof(work[0]); k++)
         *work[k] = (double *)xcalloc(N, sizeof(double));
     P->w_T = (double *)xcalloc((size_t)N * N, sizeof(double));
+    P->w_X = (double *)xcalloc((size_t)nu * VL, sizeof(double));
     P->w_piv = (int *)xcalloc(N, sizeof(int));
     if (!allocated(P)) {
         nip_free(P);
@@ -151,6 +155,19 @@ void nip_free(void *p) {
     for (size_t k = 0; k < n; k++) free(*arrs[k]);
     free(P->col); free(P->cmax); free(P->vk); free(P->w_piv);
     free(P);
+}
+
+/* d eta / d z_i = ys (U0 .* (1 - h_i^2))' A into gz (row i), from the hidden layer h_i of the last simulate. */
+static void eta_gradient(Prob *P, int i) {
+    int nh = P->nh, nz = P->nz;
+    const double *hi = P->h + (size_t)i * nh;
+    double *g = P->gz + (size_t)i * nz;
+    for (int k = 0; k < nz; k++) g[k] = 0.0;
+    for (int q = 0; q < nh; q++) {
+        double wq = P->ys * P->U0[q] * (1.0 - hi[q] * hi[q]);
+        const double *Aq = P->A + (size_t)q * nz;
+        for (int k = 0; k < nz; k++) g[k] += wq * Aq[k];
+    }
 }
 
 /* Y = eta along the horizon from the measured state x0 (3N) and the inputs U (2 Np, stage-major);
@@ -189,16 +206,7 @@ static int simulate(Prob *P, const double *x0, const double *U, double *Y, int d
         P->seq_y[N + i] = yi;
         P->seq_u[2 * (N + i)] = U[2 * i];
         P->seq_u[2 * (N + i) + 1] = U[2 * i + 1];
-        if (derivs) {
-            /* d eta / d z = ys (U0 .* (1 - h^2))' A */
-            double *g = P->gz + (size_t)i * nz;
-            for (int k = 0; k < nz; k++) g[k] = 0.0;
-            for (int q = 0; q < nh; q++) {
-                double wq = P->ys * P->U0[q] * (1.0 - hi[q] * hi[q]);
-                const double *Aq = P->A + (size_t)q * nz;
-                for (int k = 0; k < nz; k++) g[k] += wq * Aq[k];
-            }
-        }
+        if (derivs) eta_gradient(P, i);
     }
     return 0;
 }
@@ -402,6 +410,43 @@ static void chol_solve(const double *K, int n, double *b) {
     }
 }
 
+/* chol_solve for the m right-hand sides B[j * n .. j * n + n - 1], VL at a time: lane j of X[q] holds entry q
+ * of right-hand side j, and every lane goes through chol_solve's operations in chol_solve's order (one
+ * short-vector operation for all lanes), so each column is chol_solve's to the bit. The back substitution's
+ * sums, a chain of dependent additions for one right-hand side, run side by side for VL of them. */
+static void chol_solve_many(const double *K, int n, double *B, int m, double *X) {
+    for (int j0 = 0; j0 < m; j0 += VL) {
+        int lanes = m - j0 < VL ? m - j0 : VL;
+        for (int q = 0; q < n; q++)
+            for (int l = 0; l < VL; l++) X[(size_t)q * VL + l] = l < lanes ? B[(size_t)(j0 + l) * n + q] : 0.0;
+        for (int s = 0; s < n; s++) {
+            const double *Ks = K + (size_t)s * n;
+            vd y, bt;
+            memcpy(&y, X + (size_t)s * VL, sizeof y);
+            y = y / Ks[s];
+            memcpy(X + (size_t)s * VL, &y, sizeof y);
+            for (int t = s + 1; t < n; t++) {
+                memcpy(&bt, X + (size_t)t * VL, sizeof bt);
+                bt = bt - Ks[t] * y;
+                memcpy(X + (size_t)t * VL, &bt, sizeof bt);
+            }
+        }
+        for (int s = n - 1; s >= 0; s--) {
+            const double *Ks = K + (size_t)s * n;
+            vd v, bk;
+            memcpy(&v, X + (size_t)s * VL, sizeof v);
+            for (int k = s + 1; k < n; k++) {
+                memcpy(&bk, X + (size_t)k * VL, sizeof bk);
+                v = v - Ks[k] * bk;
+            }
+            v = v / Ks[s];
+            memcpy(X + (size_t)s * VL, &v, sizeof v);
+        }
+        for (int q = 0; q < n; q++)
+            for (int l = 0; l < lanes; l++) B[(size_t)(j0 + l) * n + q] = X[(size_t)q * VL + l];
+    }
+}
+
 /* LU factorisation with partial pivoting of the n x n matrix T in place; 0 on success. */
 static int lu_factor(double *T, int n, int *piv) {
     for (int k = 0; k < n; k++) {
@@ -561,6 +606,9 @@ static int solve(void *prob, const double *x0, double r, const double *yeq, doub
         zu[q] = warm ? dmax(lx, push) : 1.0;
     }
     if (simulate(P, x0, U, Y, 0)) return NIP_NONFINITE;
+    /* at_U: h and Y are those of the current U (the last simulate was of U, or of the trial point that
+     * became U): its derivatives then need no second pass through the network */
+    int at_U = 1;
     for (int j = 0; j < P->ns; j++) {
         if (!warm) { /* slacks from the terminal gap of the guess */
             double d = Y[Np - N + j] - yeq[j];
@@ -579,7 +627,10 @@ static int solve(void *prob, const double *x0, double r, const double *yeq, doub
     int it_ref = 0;
     for (;;) {
         /* derivatives at the current point */
-        if (simulate(P, x0, U, Y, 1)) { status = NIP_NONFINITE; break; }
+        if (at_U) {
+            for (int i = 0; i < Np; i++) eta_gradient(P, i);
+        } else if (simulate(P, x0, U, Y, 1)) { status = NIP_NONFINITE; break; }
+        at_U = 1;
         sensitivities(P);
         gradient(P, r, wc, Y);
         terminal(P, Y, yeq, sp, sm, cval);
@@ -683,13 +734,26 @@ static int solve(void *prob, const double *x0, double r, const double *yeq, doub
         double delta = 0.0;
         int factored = 0;
         for (int attempt = 0; attempt < 40; attempt++) {
+            double *cj = P->w_cj;
             for (int s = 0; s < nv; s++) {
                 int ks = P->vk[s];
                 const double *Ws = P->W + (size_t)s * P->ld;
                 double *Ls = P->L + (size_t)s * nv;
-                for (int t = s; t < nv; t++) {
+                for (int j = 0; j < N; j++) cj[j] = JT[(size_t)j * nv + s] * G[j];
+                /* Ls[t] = Ws[t] + sum_j (J'_sj G_j) J'_tj, the sum over j in order: VL columns t at once */
+                int t = s;
+                for (; t + VL <= nv; t += VL) {
+                    vd v, jt;
+                    memcpy(&v, Ws + t, sizeof v);
+                    for (int j = 0; j < N; j++) {
+                        memcpy(&jt, JT + (size_t)j * nv + t, sizeof jt);
+                        v = v + cj[j] * jt;
+                    }
+                    memcpy(Ls + t, &v, sizeof v);
+                }
+                for (; t < nv; t++) {
                     double v = Ws[t];
-                    for (int j = 0; j < N; j++) v += JT[(size_t)j * nv + s] * G[j] * JT[(size_t)j * nv + t];
+                    for (int j = 0; j < N; j++) v += cj[j] * JT[(size_t)j * nv + t];
                     Ls[t] = v;
                 }
                 P->dk[s] = zl[s] / (U[ks] - ulb[ks]) + zu[s] / (uub[ks] - U[ks]) + delta;
@@ -705,11 +769,8 @@ static int solve(void *prob, const double *x0, double r, const double *yeq, doub
         delta_last = delta;
         /* KJ = K^-1 J' (nv x N, column j in P->M + j nv); T = J KJ (I - G D) + D, LU-factored */
         double *KJ = P->M;
-        for (int j = 0; j < N; j++) {
-            double *colj = KJ + (size_t)j * nv;
-            for (int q = 0; q < nv; q++) colj[q] = JT[(size_t)j * nv + q];
-            chol_solve(P->L, nv, colj);
-        }
+        memcpy(KJ, JT, sizeof(double) * (size_t)N * nv);
+        chol_solve_many(P->L, nv, KJ, N, P->w_X);
         for (int i2 = 0; i2 < N; i2++)
             for (int j = 0; j < N; j++) {
                 double t = 0.0;
@@ -794,6 +855,7 @@ static int solve(void *prob, const double *x0, double r, const double *yeq, doub
                 P->smt[j] = sm[j] + alpha * P->dsm[j];
             }
             double phi = NAN;
+            at_U = 0;
             if (!simulate(P, x0, P->Ut, P->Yt, 0))
                 phi = objective(P, x0, r, rho, wc, P->Ut, P->Yt, P->spt, P->smt)
                       + barrier(P, P->Ut, ulb, uub, P->spt, P->smt, mu)
@@ -826,6 +888,7 @@ static int solve(void *prob, const double *x0, double r, const double *yeq, doub
                 if (inside) {
                     for (int q = 0; q < nv; q++) P->Ut[P->vk[q]] += P->cv[q];
                     for (int j = 0; j < P->ns; j++) { P->spt[j] = spc[j]; P->smt[j] = smc[j]; }
+                    at_U = 0;
                     if (!simulate(P, x0, P->Ut, P->Yt, 0)) {
                         double phic = objective(P, x0, r, rho, wc, P->Ut, P->Yt, P->spt, P->smt)
                                       + barrier(P, P->Ut, ulb, uub, P->spt, P->smt, mu)
@@ -845,6 +908,8 @@ static int solve(void *prob, const double *x0, double r, const double *yeq, doub
                     "alpha %.2e phi0 %.10e soc %d\n",
                     it, mu, dual_inf, prim_inf, comp0, delta, ap, ad, alpha, phi0, soc);
         if (!accepted) { status = NIP_LINESEARCH; break; }
+        memcpy(Y, P->Yt, sizeof(double) * Np); /* the accepted trial was the last one simulated */
+        at_U = 1;
         for (int q = 0; q < nv; q++) {
             int k = P->vk[q];
             U[k] = P->Ut[k];
@@ -869,7 +934,10 @@ static int solve(void *prob, const double *x0, double r, const double *yeq, doub
 
     /* outputs in CasADi's conventions: lam_x = z_U - z_L, lam_g of the dynamics rows Y - eta = -mu */
     if (status != NIP_NONFINITE) {
-        simulate(P, x0, U, Y, 1);
+        if (at_U)
+            for (int i = 0; i < Np; i++) eta_gradient(P, i);
+        else
+            simulate(P, x0, U, Y, 1);
         adjoints(P, r, wc, Y, nu);
         for (int i = 0; i < Np; i++) lamdyn[i] = -P->mu[i];
     }
