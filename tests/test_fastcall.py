@@ -139,6 +139,8 @@ def test_prediction_model_on_numpy_equals_casadi(nn):
     x, u = np.array([41.5, 39.25]), np.array([0.3, 0.0])
     assert m.f_of(x, u).tobytes() == np.array(m.f(x, u)).ravel().tobytes()
     assert m.y_of(x) == float(m.g(x))
+    f, y = m.f_and_y(x, u)
+    assert f.tobytes() == m.f_of(x, u).tobytes() and y == m.y_of(x)
     with pytest.raises(ValueError, match="only an NNARX has eta"):
         m.steady_residual(40.0, u)
     m = PredictionModel(nn)
@@ -148,6 +150,8 @@ def test_prediction_model_on_numpy_equals_casadi(nn):
         x = m.x_of(y, u) + rng.normal(0.0, 1.0, m.nx)
         assert m.f_of(x, u).tobytes() == np.array(m.f(x, u)).ravel().tobytes()
         assert m.y_of(x) == float(m.g(x))
+        f, y_x = m.f_and_y(x, u)  # the MPC's check of the model: f and g in one function
+        assert f.tobytes() == m.f_of(x, u).tobytes() and y_x == m.y_of(x)
         assert m.steady_residual(y, u) == float(m.eta(m.x_of(y, u), u)) - y
 
 

@@ -14,10 +14,13 @@ import casadi as ca
 import numpy as np
 import pytest
 import torch
+from hypothesis import given, settings
+from hypothesis import strategies as st
 from scipy.optimize import brentq, linprog
 
 from tcu_lib import paths
 from tcu_lib.control import (
+    INPUT_SNAP,
     MPC,
     RHO,
     STATUS_CODES,
@@ -39,6 +42,7 @@ from tcu_lib.loop.simulate import run_closed_loop
 from tcu_lib.models.linear import LinearModel
 from tcu_lib.models.nnarx import NNARX, train
 from tcu_lib.plant import TCUPlant
+from tcu_lib.settings import LAMBDA
 from tcu_lib.study import experiments
 
 # all tests of this module on one xdist worker: the trained model and the built MPCs are shared fixtures
@@ -107,6 +111,37 @@ def test_stage_cost_by_hand():
     assert stage_cost(41.0, (0.2, 0.0), 40.0) == pytest.approx(11.0, abs=1e-12)
     np.testing.assert_allclose(stage_cost(np.array([40.0, 42.0]), np.array([[0.0, 0.1], [0.0, 0.0]]), 40.0),
                                [5.0, 4.0], atol=1e-12)
+    # a float output against a plan of inputs still broadcasts (not the one-stage path of Python floats)
+    np.testing.assert_allclose(stage_cost(41.0, np.array([[0.0, 0.1], [0.2, 0.0]]), 40.0), [6.0, 11.0],
+                               atol=1e-12)
+
+
+@settings(max_examples=300, deadline=None)
+@given(y=st.floats(-1e200, 1e200), r=st.floats(-100.0, 200.0), uh=st.floats(0.0, 1.0), uc=st.floats(0.0, 1.0))
+def test_stage_cost_of_python_floats_equals_numpys(y, r, uh, uc):
+    """One stage in Python floats (the MPC's check of the model) gives numpy's value to the bit; an
+    overflow of the square is inf, as in numpy, not an OverflowError."""
+    u = np.array([uh, uc])
+    with np.errstate(over="ignore"):
+        ref = float((np.asarray(y) - r) ** 2 + LAMBDA * (u[..., 0] + u[..., 1]))
+    got = stage_cost(y, u, r)
+    assert isinstance(got, float) and (got == ref or (math.isinf(got) and math.isinf(ref)))
+    assert stage_cost(1e200, u, 0.0) == math.inf
+
+
+@settings(max_examples=300, deadline=None)
+@given(u=st.lists(st.floats(allow_nan=True, allow_infinity=True) | st.sampled_from(
+    [0.0, -0.0, INPUT_SNAP, 1.0 - INPUT_SNAP, 0.5 * INPUT_SNAP, 1.0 - 0.5 * INPUT_SNAP]), max_size=6))
+def test_snap_inputs_clips_and_snaps(u):
+    """Clipped to [0, 1], then within INPUT_SNAP of a bound set to it (a +0, never -0); NaN stays NaN."""
+    a = np.array(u, dtype=float)
+    ref = np.clip(a, 0.0, 1.0)
+    ref = np.where(ref < INPUT_SNAP, 0.0, np.where(ref > 1.0 - INPUT_SNAP, 1.0, ref))
+    got = snap_inputs(a)
+    assert got.shape == a.shape
+    np.testing.assert_array_equal(got, ref)
+    assert not np.signbit(got[got == 0.0]).any()
+    assert snap_inputs(a.reshape(-1, 1)).shape == (len(u), 1)
 
 
 # ---------------------------------------------------------------------------------- equilibrium, eq. (15)

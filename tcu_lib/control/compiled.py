@@ -363,8 +363,8 @@ class CompiledSolver:
                        "inertia_corrections": int(info[5]), "second_order_corrections": int(info[6]),
                        "obj_scale": sigma,
                        "t_wall_total": time.perf_counter() - t0}
-        return {"x": w, "f": float(info[0]) / sigma, "lam_x": lam_x, "lam_g": lam_g, "y": y, "x_N": x_N,
-                "stage": stage, "penalty": float(rho * (sp.sum() + sm.sum()))}
+        return {"x": w, "f": float(info[0]) / sigma, "lam_x": lam_x, "lam_g": lam_g, "U": Um.copy(), "y": y,
+                "x_N": x_N, "stage": stage, "penalty": float(rho * (sp.sum() + sm.sum()))}
 
     def stats(self) -> dict:
         """Statistics of the last call (IPOPT's keys where they exist)."""

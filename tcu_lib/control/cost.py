@@ -25,6 +25,10 @@ def stage_cost(y: Any, u: Any, r: Any, lam: float = LAMBDA) -> Any:
     >>> float(stage_cost(51.0, [0.1, 0.0], 50.0))  # 1 K^2 of tracking + 50 * 0.1 of energy
     6.0
     """
+    if isinstance(y, float) and isinstance(r, float) and np.ndim(u) == 1:  # one stage: Python floats (the
+        # same value as numpy's; an overflow is inf without numpy's warning)
+        e = y - r
+        return e * e + lam * (float(u[0]) + float(u[1]))
     if isinstance(u, ca.SX | ca.MX | ca.DM):
         sym: Any = u  # one CasADi type; the stubs cannot express the mix of SX, MX and DM operands
         return (y - r) ** 2 + lam * (sym[0] + sym[1])

@@ -183,9 +183,9 @@ class HistoryEstimator:
                 self._u = deque([u_prev.copy() for _ in range(self.N)], maxlen=self.N)
                 x = state_from_history(np.array(self._y), np.array(self._u))
         else:
-            x_prev = state_from_history(np.array(self._y), np.array(self._u))
+            x_prev = None if finite_y else state_from_history(np.array(self._y), np.array(self._u))
             self._u.append(u_prev)
-            if not finite_y:
+            if x_prev is not None:
                 # y_k = eta(x_{k-1}, u_{k-1}): the model's one-step prediction replaces the lost sample
                 y = float(self._eta(x_prev, u_prev))
                 events[-1] += f"; replaced by the one-step prediction {y:.3f}"

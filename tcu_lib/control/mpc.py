@@ -145,8 +145,14 @@ def snap_inputs(u) -> np.ndarray:
     turn the first such value into a full 1 s actuator pulse. :meth:`MPC.step` applies this to every input it
     returns (solution or fallback); the solutions themselves are left as IPOPT returned them.
     """
-    u = np.clip(np.asarray(u, dtype=float), 0.0, 1.0)
-    return np.where(u < INPUT_SNAP, 0.0, np.where(u > 1.0 - INPUT_SNAP, 1.0, u))
+    u = np.asarray(u, dtype=float)
+    return np.array([_snap(float(v)) for v in u.ravel()]).reshape(u.shape)
+
+
+def _snap(v: float) -> float:
+    """One input of :func:`snap_inputs` (below the snap distance of 0, or below 0: 0; likewise 1; NaN
+    stays NaN)."""
+    return 0.0 if v < INPUT_SNAP else 1.0 if v > 1.0 - INPUT_SNAP else v
 
 
 class MPC:
@@ -457,12 +463,10 @@ class MPC:
         if not (np.isfinite(x).all() and math.isfinite(r)):
             return self._failed("nonfinite_state", t0, x, r, terminal, None)
         eq = self.equilibrium(r) if x_eq is None else x_eq
-        # the model and the first stage cost at the current state with the target input: a NaN or an
-        # overflow here (a corrupt model, an absurd state) would only make IPOPT fail after some work
-        with np.errstate(all="ignore"):
-            finite = bool(np.all(np.isfinite(self.m.f_of(x, eq.u)))
-                          and np.isfinite(stage_cost(self.m.y_of(x), eq.u, r, self.lam)))
-        if not finite:
+        # the model and the first stage cost (eq. 14) at the current state with the target input: a NaN or
+        # an overflow here (a corrupt model, an absurd state) would only make IPOPT fail after some work
+        f, y = self.m.f_and_y(x, eq.u)
+        if not (np.isfinite(f).all() and math.isfinite(stage_cost(y, eq.u, r, self.lam))):
             return self._failed("nonfinite_model_output", t0, x, r, terminal, eq)
 
         ocp = self.ocp
@@ -486,7 +490,7 @@ class MPC:
         target_changed = True
         if (own_starts and prev is not None and prev.terminal == terminal
                 and prev.cost_weight == cost_weight and prev.equilibrium is not None):
-            same_target = np.array_equal(prev.equilibrium.x, eq.x) and prev.r == r
+            same_target = (prev.equilibrium is eq or np.array_equal(prev.equilibrium.x, eq.x)) and prev.r == r
             target_changed = not same_target
             w_s, lx_s, lg_s = ocp.shift(prev, x, eq)
             if same_target and self._solver_warm is not None:
@@ -592,10 +596,11 @@ class MPC:
             w = np.array(sol["x"]).ravel()
             lam_x, lam_g = np.array(sol["lam_x"]).ravel(), np.array(sol["lam_g"]).ravel()
             if np.isfinite(w).all():
-                U = V.get(w, "U").T.copy()
-                if "stage" in sol:  # the compiled solver returns the plan's outputs and costs itself
-                    y, xN, stage, pen = sol["y"], sol["x_N"], float(sol["stage"]), float(sol["penalty"])
+                if "stage" in sol:  # the compiled solver returns the plan, its outputs and costs itself
+                    U, y, xN, stage, pen = (sol["U"], sol["y"], sol["x_N"], float(sol["stage"]),
+                                            float(sol["penalty"]))
                 else:
+                    U = V.get(w, "U").T.copy()
                     y, xN, stage_, pen_ = self._evaluate(w, p)
                     stage, pen = float(stage_[0]), float(pen_[0])
                 viol = float(np.abs(xN - eq.x).max())
@@ -692,7 +697,7 @@ class MPC:
         if u is None:
             u, kind = self._fallback(events)
             flags |= kind
-        u = snap_inputs(u)
+        u_heat, u_cool = _snap(float(u[0])), _snap(float(u[1]))
         if sol is not None:
             info.update(ipopt_time=sol.solve_time, iterations=float(sol.iterations), objective=sol.objective,
                         penalty=sol.penalty, success=float(sol.success), status_code=float(sol.status_code),
@@ -706,7 +711,7 @@ class MPC:
         self.info = info
         self.event = "; ".join(events)
         self.fallback = flags
-        return float(u[0]), float(u[1])
+        return u_heat, u_cool
 
     def applied(self, u: Any) -> None:
         """The loop reports the input it kept (:class:`tcu_lib.protocols.Controller`).

@@ -11,6 +11,7 @@ from __future__ import annotations
 import math
 from typing import Any, NamedTuple
 
+import casadi as ca
 import numpy as np
 import torch
 
@@ -97,6 +98,8 @@ class PredictionModel:
         # f and g on numpy arrays without CasADi's per-call conversions (one buffer each: a PredictionModel
         # is not for several threads at once, and cannot be deep-copied; tcu_lib.control.fastcall)
         self._f_np, self._g_np = BufferedFunction(self.f), BufferedFunction(self.g)
+        xs, us = ca.SX.sym("x", int(model.nx)), ca.SX.sym("u", 2)
+        self._fy_np = BufferedFunction(ca.Function("f_and_g", [xs, us], [self.f(xs, us), self.g(xs)]))
         self._eta_np = BufferedFunction(self.eta) if self.eta is not None else None
         self.nx, self.nu = int(model.nx), 2
         self.N: int = model.N if isinstance(model, NNARX) else 0
@@ -131,6 +134,11 @@ class PredictionModel:
     def y_of(self, x: Any) -> float:
         """Output g(x)."""
         return float(self._g_np(x)[0][0])
+
+    def f_and_y(self, x: Any, u: Any) -> tuple[np.ndarray, float]:
+        """(f(x, u), g(x)) in one call (the MPC's check of the model at the current state)."""
+        f, y = self._fy_np(x, u)
+        return f, float(y[0])
 
     def steady_residual(self, y: float, u: Any) -> float:
         """eta([y; u; ...; y; u], u) - y: zero iff y is a steady output for the input u (NNARX)."""
