@@ -24,7 +24,16 @@ Rows, all in this process:
   ``[x_0, u_0, x_1, u_1, ..., x_Np]`` (slacks as extra inputs of the last stage, the terminal rows as that
   stage's constraints), so that HPIPM's Riccati recursion exploits the horizon's structure.
 
-Columns: median / p90 / max time per solve [ms], solves reported successful, the largest deviation of
+Why qpOASES takes what it takes: in most of these solves the hot start changes no working set at all (qpOASES'
+iteration count is its number of working-set changes), and still the call costs about as much as a solve
+that changes several. CasADi's qpOASES interface hands the Hessian and the constraint matrix over at every
+call and hot-starts qpOASES' ``SQProblem`` with them, which sets its factorisations up again from the new
+matrices each time, although here both never change; a ``conic`` function has no call that passes only the
+vectors of a QP whose matrices stay fixed. The benchmark prints how many solves changed no working set and
+the time qpOASES' own statistics report inside qpOASES, against the whole call.
+
+Columns: median / p90 / max time per solve [ms], iterations (median / max; qpOASES: working-set changes;
+n/a where the interface reports none), solves reported successful, the largest deviation of
 eq. (16)'s objective (stage cost plus l1 penalty, evaluated by ``OCP.evaluate`` at the returned plan)
 relative to IPOPT's at tol 1e-10 from the same problem, and the largest residual of the soft terminal rows
 :math:`|x_{N_p} - x^{eq} - (s^+ - s^-)|` with :math:`x_{N_p}` simulated from the returned inputs (a plan
@@ -160,11 +169,13 @@ def main() -> None:
 
     rows = []
 
-    def record(label: str, times: list[float], ok: list[bool], J: list[tuple[float, float]]) -> None:
+    def record(label: str, times: list[float], ok: list[bool], J: list[tuple[float, float]],
+               iters: list[int]) -> None:
         t = 1e3 * np.array(times)
         obj, res = np.array(J).T
         dev = np.abs(obj - J_ref) / (1.0 + np.abs(J_ref))
         rows.append({"row": label, "median": np.median(t), "p90": np.percentile(t, 90), "max": t.max(),
+                     "it_med": float(np.median(iters)), "it_max": int(np.max(iters)),
                      "ok": int(np.sum(ok)), "dev": float(np.nanmax(np.where(np.isfinite(dev), dev, np.inf))),
                      "res": float(np.nanmax(np.where(np.isfinite(res), res, np.inf)))})
         print(f"  {label:32s} median {rows[-1]['median']:.3f} ms", flush=True)
@@ -173,15 +184,17 @@ def main() -> None:
     # called the plain way, on a solver of its own (its own memory, never called yet)
     for label, qp in (("MPC path (qpsol, qpOASES)", MPC(LINEAR, qp_solver="qpoases")._solver_cold),
                       ("MPC path, plain call", MPC(LINEAR, qp_solver="qpoases")._solver_cold.function)):
-        times, ok, J = [], [], []
+        times, ok, J, iters = [], [], [], []
         with quiet_stdout():  # qpOASES' banner at the plain function's first solve
             for k, (lbx, ubx) in enumerate(bounds):
                 t0 = time.perf_counter()
                 sol = qp(x0=np.zeros(ocp.V.n), p=params[k], lbx=lbx, ubx=ubx, lbg=0.0, ubg=0.0)
                 times.append(time.perf_counter() - t0)
-                ok.append(bool(qp.stats()["success"]))
+                st = qp.stats()
+                ok.append(bool(st["success"]))
+                iters.append(int(st["iter_count"]))
                 J.append(objective(np.array(sol["x"]).ravel(), k))
-        record(label, times, ok, J)
+        record(label, times, ok, J, iters)
 
     H, A, at_zero = condensed_data(mpc)
     Hn, An = np.array(H), np.array(A)  # full matrices, zero outside the patterns the solvers are built with
@@ -191,14 +204,20 @@ def main() -> None:
             conic = ca.conic(f"bench_{name}", name, {"h": H.sparsity(), "a": A.sparsity()},
                              {"print_time": False, "error_on_fail": False, **opts})
             S, h, a = (conic, H, A) if name == "hpipm" else (BufferedFunction(conic), Hn, An)
-            times, ok, J = [], [], []
+            times, ok, J, iters, inside = [], [], [], [], []
             for k, ((q, c0), (lbx, ubx)) in enumerate(zip(data, bounds, strict=True)):
                 t0 = time.perf_counter()
                 out = S(h=h, a=a, g=q, lbx=lbx, ubx=ubx, lba=-c0, uba=-c0)
                 times.append(time.perf_counter() - t0)
-                ok.append(bool(S.stats()["success"]))
+                st = S.stats()
+                ok.append(bool(st["success"]))
+                iters.append(int(st.get("iter_count", -1)))
+                inside.append(float(st.get("t_wall_solver", np.nan)))  # the plugin's own time, summed
                 J.append(objective(np.array(out["x"]).ravel(), k))
-        record(f"condensed, {name}", times, ok, J)
+        record(f"condensed, {name}", times, ok, J, iters)
+        if name == "qpoases":  # where qpOASES' time goes (module notes)
+            qpoases_inside = 1e3 * np.diff(inside, prepend=0.0)
+            qpoases_changes = np.array(iters)
 
     Hs, As, at_zero_s, bounds_s, plan, opts = stagewise(mpc)
     times, ok, J, statuses = [], [], [], {}
@@ -216,15 +235,20 @@ def main() -> None:
             key = (str(st.get("return_status")), int(st.get("iter_count", -1)))
             statuses[key] = statuses.get(key, 0) + 1
             J.append(objective(plan(np.array(out["x"]).ravel()), k))
-    record("stagewise, hpipm", times, ok, J)
+    record("stagewise, hpipm", times, ok, J, [k[1] for k, v in statuses.items() for _ in range(v)])
 
     print(f"\n### The linear MPC's QP alone ({n} closed-loop problems, one process)\n")
-    print("| solver | median [ms] | p90 [ms] | max [ms] | successful | max rel. objective deviation from "
-          "IPOPT | max terminal residual [K] |")
-    print("|---|---:|---:|---:|---:|---:|---:|")
+    print("| solver | median [ms] | p90 [ms] | max [ms] | iterations median / max | successful | max rel. "
+          "objective deviation from IPOPT | max terminal residual [K] |")
+    print("|---|---:|---:|---:|---:|---:|---:|---:|")
     for r in rows:
-        print(f"| {r['row']} | {r['median']:.3f} | {r['p90']:.3f} | {r['max']:.2f} | {r['ok']} / {n} | "
-              f"{r['dev']:.1e} | {r['res']:.1e} |")
+        its = f"{r['it_med']:g} / {r['it_max']}" if r["it_max"] >= 0 else "n/a"  # no iteration count
+        print(f"| {r['row']} | {r['median']:.3f} | {r['p90']:.3f} | {r['max']:.2f} | {its} | {r['ok']} / "
+              f"{n} | {r['dev']:.1e} | {r['res']:.1e} |")
+    call = next(r["median"] for r in rows if r["row"] == "condensed, qpoases")
+    print(f"\nqpOASES (condensed): working-set changes 0 in {int((qpoases_changes == 0).sum())} of {n} "
+          f"solves; time inside qpOASES median {np.median(qpoases_inside):.3f} ms of the call's "
+          f"{call:.3f} ms (its own statistics)")
     print("\nstagewise hpipm, (status, iterations): solves: "
           + ", ".join(f"{k}: {v}" for k, v in sorted(statuses.items(), key=lambda kv: -kv[1])))
     base = rows[0]["median"]
