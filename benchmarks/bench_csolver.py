@@ -1,0 +1,119 @@
+"""The compiled NN-MPC solver's C code (tcu_lib/control/csrc/nnarx_ip.c) against another revision of it.
+
+A change of the C solver that should only make it faster must give the same bytes and take less time. This
+benchmark records every call the compiled solver gets in one closed loop (bench_mpc's reference and plant,
+seed 1, on the study's committed NNARX ``models/nnarx.json``, starts one after the other), builds the
+source of the working tree and that of a git revision with the same compiler and flags, and replays each
+recorded call on both libraries in turn (which one goes first alternates, so that a machine speeding up or
+slowing down affects both alike), the best of ``--repeat`` passes per call. Timed: ``nip_solve`` alone (the
+C function, none of the Python around it).
+
+Printed: a Markdown table (median, mean, p99 and total time per solve for both builds) and the ratios, and
+whether every solve gave the same bytes on both (all outputs: plan, slacks, multipliers, outputs, status).
+
+Run: ``.venv/bin/python benchmarks/bench_csolver.py [--against REV] [--repeat N]`` (REV defaults to
+``HEAD``, so the uncommitted edits of the C file are what is measured; about a minute). Writes nothing
+outside a temporary folder.
+"""
+
+from __future__ import annotations
+
+import argparse
+import ctypes
+import subprocess
+import tempfile
+import time
+from pathlib import Path
+
+import numpy as np
+from bench_mpc import REFERENCE
+
+from tcu_lib import paths
+from tcu_lib.control import MPC, compiled
+from tcu_lib.loop.simulate import run_closed_loop
+from tcu_lib.models.nnarx import NNARX
+from tcu_lib.plant import TCUPlant
+
+
+def recorded_calls(model: NNARX) -> tuple[MPC, list[np.ndarray]]:
+    """The buffers ``nip_solve`` received in one closed loop (copies taken just before each call)."""
+    mpc = MPC(model, solver="compiled", parallel_starts=False)
+    calls: list[np.ndarray] = []
+    for solver in {id(s): s for s in (mpc._solver_cold, mpc._solver_warm) if s is not None}.values():
+        lib, buf = solver._lib, solver._buf
+
+        class Recording:  # the library as the solver sees it, with nip_solve recording its buffer
+            def __getattr__(self, name, lib=lib):
+                return getattr(lib, name)
+
+            def nip_solve(self, handle, ptr, lib=lib, buf=buf):
+                calls.append(buf.copy())
+                return lib.nip_solve(handle, ptr)
+
+        solver._lib = Recording()
+    run_closed_loop(TCUPlant(seed=1, T0=40.0), mpc, REFERENCE, int(REFERENCE.duration), delay="measured",
+                    budget_s=3.0)
+    return mpc, calls
+
+
+def build(source: Path, target: Path) -> ctypes.CDLL:
+    """``source`` compiled like the solver's own build (compiler and flags of tcu_lib.control.compiled)."""
+    cmd = [*compiled.compiler(), *compiled.CFLAGS, "-o", str(target), str(source), "-lm"]
+    subprocess.run(cmd, check=True, capture_output=True, text=True)
+    lib = ctypes.CDLL(str(target))
+    i, d, p = ctypes.c_int, ctypes.c_double, ctypes.c_void_p
+    lib.nip_create.restype, lib.nip_create.argtypes = p, [i, i, i, p, p, p, d, d, d, d]
+    lib.nip_solve.restype, lib.nip_solve.argtypes = i, [p, p]
+    lib.nip_free.restype, lib.nip_free.argtypes = None, [p]
+    return lib
+
+
+def main() -> None:
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("--against", default="HEAD", help="git revision of the baseline C source (default HEAD)")
+    ap.add_argument("--repeat", type=int, default=3, help="passes over the recorded solves (best of them)")
+    args = ap.parse_args()
+    rel = compiled.SOURCE.relative_to(paths.ROOT).as_posix()
+    old_src = subprocess.run(["git", "show", f"{args.against}:{rel}"], cwd=paths.ROOT, check=True,
+                             capture_output=True, text=True).stdout
+    model = NNARX.load(paths.ROOT / "models" / "nnarx.json")
+    mpc, calls = recorded_calls(model)
+    ocp = mpc.ocp
+    w = ocp.m.weights()
+    A, c = (np.ascontiguousarray(v, dtype=float) for v in w.first_layer())
+    U0 = np.ascontiguousarray(w.U0, dtype=float)
+    with tempfile.TemporaryDirectory() as tmp:
+        (Path(tmp) / "baseline.c").write_text(old_src)
+        libs = [build(Path(tmp) / "baseline.c", Path(tmp) / "baseline.so"),
+                build(compiled.SOURCE, Path(tmp) / "working.so")]
+        handles = [lib.nip_create(ocp.m.N, ocp.Np, A.shape[0], A.ctypes.data, c.ctypes.data, U0.ctypes.data,
+                                  float(w.b0), float(w.y_scale), float(w.y_bias), float(ocp.lam))
+                   for lib in libs]
+        best = np.full((2, len(calls)), np.inf)
+        same = True
+        for rep in range(args.repeat):
+            for k, buf in enumerate(calls):
+                outs = [None, None]
+                for b in ((0, 1) if (k + rep) % 2 == 0 else (1, 0)):
+                    out = buf.copy()
+                    t0 = time.perf_counter()
+                    code = libs[b].nip_solve(handles[b], out.ctypes.data)
+                    best[b, k] = min(best[b, k], time.perf_counter() - t0)
+                    outs[b] = (code, out.tobytes())
+                same &= outs[0] == outs[1]
+        for lib, h in zip(libs, handles, strict=True):
+            lib.nip_free(h)
+    ms = 1e3 * best
+    print(f"\n### The C solver: working tree against {args.against} ({len(calls)} solves of one closed loop, "
+          f"best of {args.repeat})\n")
+    print("| build | median [ms] | mean [ms] | p99 [ms] | total [ms] |")
+    print("|---|---:|---:|---:|---:|")
+    for name, t in ((args.against, ms[0]), ("working tree", ms[1])):
+        print(f"| {name} | {np.median(t):.4f} | {t.mean():.4f} | {np.percentile(t, 99):.3f} | "
+              f"{t.sum():.1f} |")
+    print(f"\nworking tree / {args.against}: total {ms[1].sum() / ms[0].sum():.3f}x, median of the per-solve "
+          f"ratios {np.median(ms[1] / ms[0]):.3f}x; the same bytes from every solve: {same}")
+
+
+if __name__ == "__main__":
+    main()
