@@ -157,7 +157,8 @@ void nip_free(void *p) {
     free(P);
 }
 
-/* d eta / d z_i = ys (U0 .* (1 - h_i^2))' A into gz (row i), from the hidden layer h_i of the last simulate. */
+/* d eta / d z_i = ys (U0 .* (1 - h_i^2))' A into gz (row i), from the hidden layer h_i of the last
+ * simulate. */
 static void eta_gradient(Prob *P, int i) {
     int nh = P->nh, nz = P->nz;
     const double *hi = P->h + (size_t)i * nh;
@@ -418,7 +419,8 @@ static void chol_solve_many(const double *K, int n, double *B, int m, double *X)
     for (int j0 = 0; j0 < m; j0 += VL) {
         int lanes = m - j0 < VL ? m - j0 : VL;
         for (int q = 0; q < n; q++)
-            for (int l = 0; l < VL; l++) X[(size_t)q * VL + l] = l < lanes ? B[(size_t)(j0 + l) * n + q] : 0.0;
+            for (int l = 0; l < VL; l++)
+                X[(size_t)q * VL + l] = l < lanes ? B[(size_t)(j0 + l) * n + q] : 0.0;
         for (int s = 0; s < n; s++) {
             const double *Ks = K + (size_t)s * n;
             vd y, bt;
