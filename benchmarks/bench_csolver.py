@@ -8,18 +8,21 @@ recorded call on both libraries in turn (which one goes first alternates, so tha
 slowing down affects both alike), the best of ``--repeat`` passes per call. Timed: ``nip_solve`` alone (the
 C function, none of the Python around it).
 
-Printed: a Markdown table (median, mean, p99 and total time per solve for both builds) and the ratios, and
-whether every solve gave the same bytes on both (all outputs: plan, slacks, multipliers, outputs, status).
+Printed: a Markdown table (median, mean, p99 and total time per solve for both builds) and the ratios; how
+many solves gave other bytes on the two builds (the whole buffer the C code writes: plan, slacks,
+multipliers, outputs, status and iteration counts, and the return code), and whether the working tree's
+replay gives the bytes the closed loop itself got (a solve that depended on an earlier one through the
+solver's memory would not).
 
 Run: ``.venv/bin/python benchmarks/bench_csolver.py [--against REV] [--repeat N]`` (REV defaults to
-``HEAD``, so the uncommitted edits of the C file are what is measured; about a minute). Writes nothing
-outside a temporary folder.
+``HEAD``, so the uncommitted edits of the C file are what is measured; about a minute). The two builds go to
+a temporary folder; the closed loop builds the working tree's library into ``build/cache`` as any compiled
+MPC does, if it is not there yet.
 """
 
 from __future__ import annotations
 
 import argparse
-import ctypes
 import subprocess
 import tempfile
 import time
@@ -35,10 +38,11 @@ from tcu_lib.models.nnarx import NNARX
 from tcu_lib.plant import TCUPlant
 
 
-def recorded_calls(model: NNARX) -> tuple[MPC, list[np.ndarray]]:
-    """The buffers ``nip_solve`` received in one closed loop (copies taken just before each call)."""
+def recorded_calls(model: NNARX) -> tuple[MPC, list[tuple[np.ndarray, int, bytes]]]:
+    """The buffers ``nip_solve`` received in one closed loop (copies taken just before each call), with what
+    the call returned and wrote into the buffer."""
     mpc = MPC(model, solver="compiled", parallel_starts=False)
-    calls: list[np.ndarray] = []
+    calls: list[tuple[np.ndarray, int, bytes]] = []
     for solver in {id(s): s for s in (mpc._solver_cold, mpc._solver_warm) if s is not None}.values():
         lib, buf = solver._lib, solver._buf
 
@@ -47,8 +51,10 @@ def recorded_calls(model: NNARX) -> tuple[MPC, list[np.ndarray]]:
                 return getattr(lib, name)
 
             def nip_solve(self, handle, ptr, lib=lib, buf=buf):
-                calls.append(buf.copy())
-                return lib.nip_solve(handle, ptr)
+                before = buf.copy()
+                code = lib.nip_solve(handle, ptr)
+                calls.append((before, int(code), buf.tobytes()))
+                return code
 
         solver._lib = Recording()
     run_closed_loop(TCUPlant(seed=1, T0=40.0), mpc, REFERENCE, int(REFERENCE.duration), delay="measured",
@@ -56,23 +62,13 @@ def recorded_calls(model: NNARX) -> tuple[MPC, list[np.ndarray]]:
     return mpc, calls
 
 
-def build(source: Path, target: Path) -> ctypes.CDLL:
-    """``source`` compiled like the solver's own build (compiler and flags of tcu_lib.control.compiled)."""
-    cmd = [*compiled.compiler(), *compiled.CFLAGS, "-o", str(target), str(source), "-lm"]
-    subprocess.run(cmd, check=True, capture_output=True, text=True)
-    lib = ctypes.CDLL(str(target))
-    i, d, p = ctypes.c_int, ctypes.c_double, ctypes.c_void_p
-    lib.nip_create.restype, lib.nip_create.argtypes = p, [i, i, i, p, p, p, d, d, d, d]
-    lib.nip_solve.restype, lib.nip_solve.argtypes = i, [p, p]
-    lib.nip_free.restype, lib.nip_free.argtypes = None, [p]
-    return lib
-
-
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--against", default="HEAD", help="git revision of the baseline C source (default HEAD)")
     ap.add_argument("--repeat", type=int, default=3, help="passes over the recorded solves (best of them)")
     args = ap.parse_args()
+    if args.repeat < 1:
+        ap.error(f"--repeat must be at least 1, got {args.repeat}")
     rel = compiled.SOURCE.relative_to(paths.ROOT).as_posix()
     old_src = subprocess.run(["git", "show", f"{args.against}:{rel}"], cwd=paths.ROOT, check=True,
                              capture_output=True, text=True).stdout
@@ -84,23 +80,29 @@ def main() -> None:
     U0 = np.ascontiguousarray(w.U0, dtype=float)
     with tempfile.TemporaryDirectory() as tmp:
         (Path(tmp) / "baseline.c").write_text(old_src)
-        libs = [build(Path(tmp) / "baseline.c", Path(tmp) / "baseline.so"),
-                build(compiled.SOURCE, Path(tmp) / "working.so")]
+        libs = []
+        for name, src in (("baseline", Path(tmp) / "baseline.c"), ("working", compiled.SOURCE)):
+            compiled.compile_library(src, Path(tmp) / f"{name}.so")
+            libs.append(compiled.load_library(Path(tmp) / f"{name}.so"))
         handles = [lib.nip_create(ocp.m.N, ocp.Np, A.shape[0], A.ctypes.data, c.ctypes.data, U0.ctypes.data,
                                   float(w.b0), float(w.y_scale), float(w.y_bias), float(ocp.lam))
                    for lib in libs]
         best = np.full((2, len(calls)), np.inf)
-        same = True
+        differ: set[int] = set()  # solves whose bytes differ between the builds
+        unlike_loop: set[int] = set()  # solves whose replay on the working tree differs from the loop's
         for rep in range(args.repeat):
-            for k, buf in enumerate(calls):
-                outs = [None, None]
+            for k, (buf, code_loop, out_loop) in enumerate(calls):
+                outs: list[tuple[int, bytes]] = [(0, b""), (0, b"")]
                 for b in ((0, 1) if (k + rep) % 2 == 0 else (1, 0)):
                     out = buf.copy()
                     t0 = time.perf_counter()
                     code = libs[b].nip_solve(handles[b], out.ctypes.data)
                     best[b, k] = min(best[b, k], time.perf_counter() - t0)
-                    outs[b] = (code, out.tobytes())
-                same &= outs[0] == outs[1]
+                    outs[b] = (int(code), out.tobytes())
+                if outs[0] != outs[1]:
+                    differ.add(k)
+                if outs[1] != (code_loop, out_loop):
+                    unlike_loop.add(k)
         for lib, h in zip(libs, handles, strict=True):
             lib.nip_free(h)
     ms = 1e3 * best
@@ -112,7 +114,10 @@ def main() -> None:
         print(f"| {name} | {np.median(t):.4f} | {t.mean():.4f} | {np.percentile(t, 99):.3f} | "
               f"{t.sum():.1f} |")
     print(f"\nworking tree / {args.against}: total {ms[1].sum() / ms[0].sum():.3f}x, median of the per-solve "
-          f"ratios {np.median(ms[1] / ms[0]):.3f}x; the same bytes from every solve: {same}")
+          f"ratios {np.median(ms[1] / ms[0]):.3f}x")
+    first = f" (the first: solve {min(differ)})" if differ else ""
+    print(f"solves with other bytes on the two builds: {len(differ)} of {len(calls)}{first}; replays of the "
+          f"working tree unlike the closed loop's own solve: {len(unlike_loop)}")
 
 
 if __name__ == "__main__":

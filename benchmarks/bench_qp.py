@@ -197,6 +197,7 @@ def main() -> None:
         record(label, times, ok, J, iters)
 
     H, A, at_zero = condensed_data(mpc)
+    qpoases_inside, qpoases_changes = np.array([np.nan]), np.array([-1])  # set by the qpOASES row below
     Hn, An = np.array(H), np.array(A)  # full matrices, zero outside the patterns the solvers are built with
     data = [[np.array(v).ravel() for v in at_zero(pk)] for pk in params]
     for name, opts in CONDENSED.items():
@@ -212,7 +213,12 @@ def main() -> None:
                 st = S.stats()
                 ok.append(bool(st["success"]))
                 iters.append(int(st.get("iter_count", -1)))
-                inside.append(float(st.get("t_wall_solver", np.nan)))  # the plugin's own time, summed
+                # the plugin's own time, summed over the calls of this buffer's memory (CasADi 3.8)
+                if name == "qpoases" and st.get("n_call_solver") != k + 1:
+                    raise RuntimeError(f"bench_qp: {name}'s statistics do not sum over the calls "
+                                       f"(n_call_solver {st.get('n_call_solver')} at call {k + 1}): the time "
+                                       f"inside it is unknown")
+                inside.append(float(st.get("t_wall_solver", np.nan)))
                 J.append(objective(np.array(out["x"]).ravel(), k))
         record(f"condensed, {name}", times, ok, J, iters)
         if name == "qpoases":  # where qpOASES' time goes (module notes)
@@ -220,7 +226,7 @@ def main() -> None:
             qpoases_changes = np.array(iters)
 
     Hs, As, at_zero_s, bounds_s, plan, opts = stagewise(mpc)
-    times, ok, J, statuses = [], [], [], {}
+    times, ok, J, statuses, iters = [], [], [], {}, []
     with quiet_stdout():
         S = ca.conic("bench_hpipm_stages", "hpipm", {"h": Hs.sparsity(), "a": As.sparsity()},
                      {"print_time": False, "error_on_fail": False, **opts})
@@ -234,8 +240,9 @@ def main() -> None:
             ok.append(bool(st["success"]))
             key = (str(st.get("return_status")), int(st.get("iter_count", -1)))
             statuses[key] = statuses.get(key, 0) + 1
+            iters.append(key[1])
             J.append(objective(plan(np.array(out["x"]).ravel()), k))
-    record("stagewise, hpipm", times, ok, J, [k[1] for k, v in statuses.items() for _ in range(v)])
+    record("stagewise, hpipm", times, ok, J, iters)
 
     print(f"\n### The linear MPC's QP alone ({n} closed-loop problems, one process)\n")
     print("| solver | median [ms] | p90 [ms] | max [ms] | iterations median / max | successful | max rel. "
@@ -245,7 +252,7 @@ def main() -> None:
         its = f"{r['it_med']:g} / {r['it_max']}" if r["it_max"] >= 0 else "n/a"  # no iteration count
         print(f"| {r['row']} | {r['median']:.3f} | {r['p90']:.3f} | {r['max']:.2f} | {its} | {r['ok']} / "
               f"{n} | {r['dev']:.1e} | {r['res']:.1e} |")
-    call = next(r["median"] for r in rows if r["row"] == "condensed, qpoases")
+    call = next((r["median"] for r in rows if r["row"] == "condensed, qpoases"), float("nan"))
     print(f"\nqpOASES (condensed): working-set changes 0 in {int((qpoases_changes == 0).sum())} of {n} "
           f"solves; time inside qpOASES median {np.median(qpoases_inside):.3f} ms of the call's "
           f"{call:.3f} ms (its own statistics)")

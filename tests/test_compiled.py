@@ -12,6 +12,7 @@ import shlex
 import casadi as ca
 import numpy as np
 import pytest
+from synthetic import nnarx_test_system
 
 from tcu_lib import paths
 from tcu_lib.control import MPC, compiled, largest_feasible_step, starts
@@ -264,12 +265,18 @@ def test_same_input_same_bytes(nn, pair):
     assert fallback.calls == 0
 
 
-def test_builds_with_and_without_avx2_give_the_same_bytes(nn, tmp_path, monkeypatch):
-    """The Hessian's kernel has a four-double (AVX) and a two-double variant; with no fused multiply-add
-    both sum every entry in the same order, so cold and warm solves give identical bytes (primal and dual).
-    Skipped on a CPU without AVX2, where only one variant can run."""
+@pytest.mark.parametrize("window", [8, 5])
+def test_builds_with_and_without_avx2_give_the_same_bytes(nn, window, tmp_path, monkeypatch):
+    """The short-vector loops (the Hessian's kernel, K and K^-1 J') have a four-double (AVX) and a two-double
+    variant; with no fused multiply-add both sum every entry in the same order, so cold and warm solves give
+    identical bytes (primal and dual). The study's NNARX (N = 8 terminal rows, a multiple of both widths) and
+    an untrained one with N = 5 (a part-filled last group of right-hand sides in either width). Skipped on a
+    CPU without AVX2, where only one variant can run."""
     if not compiled.cpu_flags():
         pytest.skip("this CPU has no AVX2: only the two-double kernel runs here")
+    if window != nn.N:
+        data = nnarx_test_system(600, np.random.default_rng(0))
+        nn = NNARX(N=window, hidden=6, seed=0, dt=6.0).fit_scaling([data], input_bounds=(0.0, 1.0))
     monkeypatch.setenv("TCU_CACHE_DIR", str(tmp_path))
     base = tuple(f for f in compiled.CFLAGS if f != "-mavx2")
     results = []

@@ -125,7 +125,7 @@ def test_stage_cost_of_python_floats_equals_numpys(y, r, uh, uc):
     with np.errstate(over="ignore"):
         ref = float((np.asarray(y) - r) ** 2 + LAMBDA * (u[..., 0] + u[..., 1]))
     got = stage_cost(y, u, r)
-    assert isinstance(got, float) and (got == ref or (math.isinf(got) and math.isinf(ref)))
+    assert type(got) is float and (got == ref or (math.isinf(got) and math.isinf(ref)))
     assert stage_cost(1e200, u, 0.0) == math.inf
 
 

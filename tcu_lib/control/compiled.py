@@ -94,8 +94,8 @@ SOURCE = Path(__file__).with_name("csrc") / "nnarx_ip.c"
 
 def cpu_flags(cpuinfo: str | None = None) -> tuple[str, ...]:
     """``("-mavx2",)`` on an x86-64 CPU with AVX2 (the ``flags`` line of ``/proc/cpuinfo``), else ``()``:
-    the Hessian's kernel then runs on four-double vectors instead of two (same bytes, ~15 % less time per
-    solve)."""
+    the short-vector loops (the Hessian's kernel, K and :math:`K^{-1} J^\top`) then run on four doubles
+    instead of two (same bytes; for the kernel alone ~15 % less time per solve)."""
     if platform.machine().lower() not in ("x86_64", "amd64"):
         return ()
     if cpuinfo is None:
@@ -166,10 +166,7 @@ def build(force: bool = False) -> Path:
     fd, tmp = tempfile.mkstemp(dir=target.parent, prefix=".nnarx_ip-", suffix=".so.tmp")
     os.close(fd)
     try:
-        cmd = [*compiler(), *CFLAGS, "-o", tmp, str(SOURCE), "-lm"]
-        res = subprocess.run(cmd, capture_output=True, text=True, check=False)
-        if res.returncode != 0:
-            raise RuntimeError(f"building {SOURCE.name} failed ({' '.join(cmd)}):\n{res.stderr}")
+        compile_library(SOURCE, Path(tmp))
         os.replace(tmp, target)
     finally:
         if os.path.exists(tmp):
@@ -177,26 +174,40 @@ def build(force: bool = False) -> Path:
     return target
 
 
+def compile_library(source: Path, target: Path) -> None:
+    """``source`` (a version of ``csrc/nnarx_ip.c``) compiled into the shared library ``target`` with
+    :func:`compiler` and :data:`CFLAGS`; a clear error with the compiler's messages when that fails."""
+    cmd = [*compiler(), *CFLAGS, "-o", str(target), str(source), "-lm"]
+    res = subprocess.run(cmd, capture_output=True, text=True, check=False)
+    if res.returncode != 0:
+        raise RuntimeError(f"building {source.name} failed ({' '.join(cmd)}):\n{res.stderr}")
+
+
 def load() -> Any:
     """The compiled library (built on first use), with the argument types of its functions."""
     global _lib
     if _lib is None:
-        lib = ctypes.CDLL(str(build()))
-        i, d, p = ctypes.c_int, ctypes.c_double, ctypes.c_void_p
-        lib.nip_create.restype = p
-        lib.nip_create.argtypes = [i, i, i, p, p, p, d, d, d, d]
-        lib.nip_free.restype = None
-        lib.nip_free.argtypes = [p]
-        lib.nip_solve.restype = i
-        lib.nip_solve.argtypes = [p, p]
-        lib.nip_simulate.restype = i
-        lib.nip_simulate.argtypes = [p, p, p, p]
-        lib.nip_derivatives.restype = i
-        lib.nip_derivatives.argtypes = [p, p, d, d, p, p, p, p, i, p, p, p]
-        lib.nip_buffer_size.restype = i
-        lib.nip_buffer_size.argtypes = [i, i]
-        _lib = lib
+        _lib = load_library(build())
     return _lib
+
+
+def load_library(path: Path) -> Any:
+    """The library at ``path`` (a build of ``csrc/nnarx_ip.c``) with the argument types of its functions."""
+    lib = ctypes.CDLL(str(path))
+    i, d, p = ctypes.c_int, ctypes.c_double, ctypes.c_void_p
+    lib.nip_create.restype = p
+    lib.nip_create.argtypes = [i, i, i, p, p, p, d, d, d, d]
+    lib.nip_free.restype = None
+    lib.nip_free.argtypes = [p]
+    lib.nip_solve.restype = i
+    lib.nip_solve.argtypes = [p, p]
+    lib.nip_simulate.restype = i
+    lib.nip_simulate.argtypes = [p, p, p, p]
+    lib.nip_derivatives.restype = i
+    lib.nip_derivatives.argtypes = [p, p, d, d, p, p, p, p, i, p, p, p]
+    lib.nip_buffer_size.restype = i
+    lib.nip_buffer_size.argtypes = [i, i]
+    return lib
 
 
 class Layout:
@@ -217,8 +228,9 @@ class Layout:
 class CompiledSolver:
     r"""The lifted NNARX problem of ``ocp`` on the compiled interior-point solver, called like CasADi's
     ``nlpsol`` of ``ocp.nlp``: ``solver(x0=, p=, lbx=, ubx=, lbg=, ubg=[, lam_x0=, lam_g0=])`` returns a dict
-    with ``x``, ``f``, ``lam_x``, ``lam_g`` and, so that the MPC need not evaluate the plan again, ``y``
-    (:math:`\bar y_0..\bar y_{N_p}`), ``x_N``, ``stage`` and ``penalty`` (:attr:`OCP.evaluate`'s outputs);
+    with ``x``, ``f``, ``lam_x``, ``lam_g`` and, so that the MPC need not unpack and evaluate the plan again,
+    ``U`` (the plan, Np x 2), ``y`` (:math:`\bar y_0..\bar y_{N_p}`), ``x_N``, ``stage`` and ``penalty``
+    (:attr:`OCP.evaluate`'s outputs);
     :meth:`stats` gives ``return_status``, ``iter_count``, ``success`` and ``t_wall_total``.
 
     Parameters

@@ -142,8 +142,9 @@ def snap_inputs(u) -> np.ndarray:
     """Clip to [0, 1] and set inputs within :data:`INPUT_SNAP` of a bound to the bound.
 
     IPOPT's interior point leaves "off" inputs at about 1e-9 rather than 0; the delta modulator (eq. 1) would
-    turn the first such value into a full 1 s actuator pulse. :meth:`MPC.step` applies this to every input it
-    returns (solution or fallback); the solutions themselves are left as IPOPT returned them.
+    turn the first such value into a full 1 s actuator pulse. :meth:`MPC.step` applies this rule (its scalar
+    form :func:`_snap`) to every input it returns (solution or fallback); the solutions themselves are left
+    as the solver returned them.
     """
     u = np.asarray(u, dtype=float)
     return np.array([_snap(float(v)) for v in u.ravel()]).reshape(u.shape)

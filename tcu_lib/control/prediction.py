@@ -99,7 +99,8 @@ class PredictionModel:
         # is not for several threads at once, and cannot be deep-copied; tcu_lib.control.fastcall)
         self._f_np, self._g_np = BufferedFunction(self.f), BufferedFunction(self.g)
         xs, us = ca.SX.sym("x", int(model.nx)), ca.SX.sym("u", 2)
-        self._fy_np = BufferedFunction(ca.Function("f_and_g", [xs, us], [self.f(xs, us), self.g(xs)]))
+        self._fy_np = BufferedFunction(ca.Function("f_and_g", [xs, us], [self.f(xs, us), self.g(xs)],
+                                                   ["x", "u"], ["x_next", "y"]))
         self._eta_np = BufferedFunction(self.eta) if self.eta is not None else None
         self.nx, self.nu = int(model.nx), 2
         self.N: int = model.N if isinstance(model, NNARX) else 0

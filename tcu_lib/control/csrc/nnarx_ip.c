@@ -24,8 +24,10 @@
 #include <stdlib.h>
 #include <string.h>
 
-/* Short vectors of doubles (GCC/Clang vector extension) for the Hessian's kernel: four with AVX (the
- * compiled.py build adds -mavx2 where the CPU has it), else two (SSE2, every x86-64; NEON on arm64). */
+/* Short vectors of doubles (GCC/Clang vector extension) for the Hessian's kernel, the J' G J term of K and
+ * K^-1 J': four with AVX (the compiled.py build adds -mavx2 where the CPU has it), else two (SSE2, every
+ * x86-64; NEON on arm64). Each lane does one scalar sum's operations in its order, so the bytes do not
+ * depend on the width. */
 #ifdef __AVX__
 typedef double vd __attribute__((vector_size(32)));
 #else
@@ -411,8 +413,8 @@ static void chol_solve(const double *K, int n, double *b) {
     }
 }
 
-/* chol_solve for the m right-hand sides B[j * n .. j * n + n - 1], VL at a time: lane j of X[q] holds entry q
- * of right-hand side j, and every lane goes through chol_solve's operations in chol_solve's order (one
+/* chol_solve for the m right-hand sides B[j * n .. j * n + n - 1], VL at a time: lane l of X[q] holds entry q
+ * of right-hand side j0 + l, and every lane goes through chol_solve's operations in chol_solve's order (one
  * short-vector operation for all lanes), so each column is chol_solve's to the bit. The back substitution's
  * sums, a chain of dependent additions for one right-hand side, run side by side for VL of them. */
 static void chol_solve_many(const double *K, int n, double *B, int m, double *X) {
@@ -609,7 +611,8 @@ static int solve(void *prob, const double *x0, double r, const double *yeq, doub
     }
     if (simulate(P, x0, U, Y, 0)) return NIP_NONFINITE;
     /* at_U: h and Y are those of the current U (the last simulate was of U, or of the trial point that
-     * became U): its derivatives then need no second pass through the network */
+     * became U). It holds at the top of every iteration, whose derivatives therefore need no second pass
+     * through the network; only a failed line search leaves it unset. */
     int at_U = 1;
     for (int j = 0; j < P->ns; j++) {
         if (!warm) { /* slacks from the terminal gap of the guess */
@@ -628,11 +631,8 @@ static int solve(void *prob, const double *x0, double r, const double *yeq, doub
     double delta_last = 0.0, dual_inf = 0.0, prim_inf = 0.0, err_ref = 0.0;
     int it_ref = 0;
     for (;;) {
-        /* derivatives at the current point */
-        if (at_U) {
-            for (int i = 0; i < Np; i++) eta_gradient(P, i);
-        } else if (simulate(P, x0, U, Y, 1)) { status = NIP_NONFINITE; break; }
-        at_U = 1;
+        /* derivatives at the current point (at_U holds here: the initial simulate or the accepted trial) */
+        for (int i = 0; i < Np; i++) eta_gradient(P, i);
         sensitivities(P);
         gradient(P, r, wc, Y);
         terminal(P, Y, yeq, sp, sm, cval);
@@ -936,10 +936,7 @@ static int solve(void *prob, const double *x0, double r, const double *yeq, doub
 
     /* outputs in CasADi's conventions: lam_x = z_U - z_L, lam_g of the dynamics rows Y - eta = -mu */
     if (status != NIP_NONFINITE) {
-        if (at_U)
-            for (int i = 0; i < Np; i++) eta_gradient(P, i);
-        else
-            simulate(P, x0, U, Y, 1);
+        if (!at_U) simulate(P, x0, U, Y, 1); /* else h, Y and gz are those of U already */
         adjoints(P, r, wc, Y, nu);
         for (int i = 0; i < Np; i++) lamdyn[i] = -P->mu[i];
     }
