@@ -8,7 +8,7 @@ import pytest
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
-from tcu_lib.loop.modulation import BOUND_TOL, DeltaModulator, delta_modulate
+from tcu_lib.loop.modulation import _SHIFT, BOUND_TOL, DeltaModulator, _to_units, delta_modulate
 
 # Inputs in [0, 1] with the edge values 0 and 1 drawn often (hypothesis favours bounds of floats()).
 unit = st.one_of(st.just(0.0), st.just(1.0), st.floats(0.0, 1.0, allow_nan=False))
@@ -84,6 +84,37 @@ def test_streaming_equals_batch_two_channels(pairs):
     # channels are independent: each column equals its one-channel modulation
     for j in range(2):
         np.testing.assert_array_equal(batch[:, j], delta_modulate(u[:, j]))
+
+
+@given(st.lists(st.tuples(unit, unit), min_size=1, max_size=100))
+@settings(max_examples=100, deadline=None)
+def test_tuple_of_floats_equals_array_input(pairs):
+    """The closed loop hands (u_heat, u_cool) as a tuple of floats, which skips numpy: same pulses, errors."""
+    by_tuple, by_array = DeltaModulator(), DeltaModulator()
+    for uh, uc in pairs:
+        np.testing.assert_array_equal(by_tuple.step((uh, uc)), by_array.step(np.array([uh, uc])))
+        np.testing.assert_array_equal(by_tuple.error, by_array.error)
+    assert by_tuple.step((0.5, 0.5)).dtype == np.int8
+
+
+@given(st.floats(0.0, 1.0, allow_nan=False, allow_subnormal=True))
+def test_units_are_the_exact_value(x):
+    """_to_units(x) is x in units of 2**-1074, exactly (checked with rational arithmetic)."""
+    assert Fraction(_to_units(x)) == Fraction(x) * 2**_SHIFT
+
+
+def test_tuple_input_errors_name_channel_and_step():
+    dm = DeltaModulator()
+    dm.step((0.2, 0.1))
+    with pytest.raises(ValueError, match=r"channel 'cool' at step 1: input is nan"):
+        dm.step((0.2, float("nan")))
+    with pytest.raises(ValueError, match=r"channel 'heat' at step 1: input 1.5 is outside"):
+        dm.step((1.5, 0.0))
+    with pytest.raises(ValueError, match=r"expected 2 input\(s\) .* got shape \(3,\)"):
+        dm.step((0.1, 0.2, 0.3))
+    with pytest.raises(ValueError, match=r"channel 'heat' at step 1: input is nan"):
+        dm.step((None, 0.0))  # not all floats: the numpy route, where None is NaN
+    assert dm.k == 1
 
 
 def test_error_property_tracks_exact_error():

@@ -485,7 +485,8 @@ def test_interface_and_T0_override():
 @pytest.mark.parametrize(
     ("args", "match"),
     [((0.5, 0), r"ud_heat.*0\.5"), ((0, 2), r"ud_cool.*2"), (("1", 0), r"ud_heat.*'1'"),
-     ((float("nan"), 0), r"ud_heat.*nan"), ((1, None), r"ud_cool.*None")],
+     ((float("nan"), 0), r"ud_heat.*nan"), ((1, None), r"ud_cool.*None"), ((-1, 0), r"ud_heat.*-1"),
+     ((0, 10**30), r"ud_cool.*1000000000000000000000000000000")],
 )
 def test_step_rejects_non_binary_inputs(args, match):
     with pytest.raises(ValueError, match=match):

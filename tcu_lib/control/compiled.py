@@ -289,6 +289,14 @@ class CompiledSolver:
         V, G = ocp.V, ocp.G
         self._su, self._ssp, self._ssm = V.slices["U"], V.slices["sp"], V.slices["sm"]
         self._sy, self._sdyn, self._sterm = V.slices["Y"], G.slices["dyn"], G.slices["term"]
+        # the buffer holds U, sp, sm one after the other (and their bound multipliers likewise): one gather
+        # from the NLP's variables and one scatter back (_iw: their indices in w)
+        sl = self.layout.slices
+        idx = np.arange(V.n)
+        self._iw = np.concatenate([idx[self._su], idx[self._ssp], idx[self._ssm]])
+        self._bw = slice(sl["U"].start, sl["sm"].stop)
+        if not self._bw.stop - self._bw.start == sl["lamx"].stop - sl["lamx"].start == len(self._iw):
+            raise RuntimeError("CompiledSolver: the buffer's U, sp, sm and lamx do not match the NLP's")
         self._stats: dict = {}
 
     def __del__(self):
@@ -327,32 +335,30 @@ class CompiledSolver:
 
     def __call__(self, *, x0, p, lbx, ubx, lbg=0.0, ubg=0.0, lam_x0=None, lam_g0=None) -> dict:
         t0 = time.perf_counter()
-        ocp, v = self.ocp, self._v
+        ocp, v, b = self.ocp, self._v, self._buf
         Np, N, nx = ocp.Np, ocp.m.N, ocp.m.nx
         w0, p = np.asarray(x0, dtype=float).ravel(), np.asarray(p, dtype=float).ravel()
         lbx, ubx = np.asarray(lbx, dtype=float).ravel(), np.asarray(ubx, dtype=float).ravel()
-        su, ssp, ssm = self._su, self._ssp, self._ssm
+        su, iw, bw = self._su, self._iw, self._bw
         v["x0"][:] = p[:nx]
         r, rho, wc = float(p[nx]), float(p[2 * nx + 1]), float(p[2 * nx + 2])
-        soft = bool((ubx[ssp] > 0.0).all())
+        soft = bool((ubx[self._ssp] > 0.0).all())
+        lbu, ubu = lbx[su], ubx[su]
         # IPOPT's gradient-based scaling of the objective at the initial point (nlp_scaling_max_gradient
         # 100; fixed variables left out): the solver runs on sigma * f, whose multipliers are sigma times
-        # the problem's, with the same tolerance and barrier parameters as IPOPT's scaled problem
-        Y0 = w0[self._sy]
-        free_u = ubx[su] > lbx[su]
-        grad = max(rho if soft else 0.0, wc * ocp.lam if free_u.any() else 0.0,
-                   float((2.0 * wc * np.abs(Y0[:Np - 1] - r)).max(initial=0.0)))
+        # the problem's, with the same tolerance and barrier parameters as IPOPT's scaled problem. The
+        # tracking term's largest entry is 2 wc max|y - r| (rounding is monotone: the same number as the
+        # largest of the products)
+        grad = max(rho if soft else 0.0, wc * ocp.lam if (ubu > lbu).any() else 0.0,
+                   2.0 * wc * float(np.abs(w0[self._sy][:Np - 1] - r).max(initial=0.0)))
         sigma = min(1.0, 100.0 / grad) if grad > 0.0 else 1.0
         v["scalars"][:] = (r, sigma * rho, sigma * wc, 1.0 if soft else 0.0)
         v["yeq"][:] = p[nx + 1:2 * nx + 1][ocp.soft]
-        v["ulb"][:], v["uub"][:], v["U"][:] = lbx[su], ubx[su], w0[su]
-        v["sp"][:], v["sm"][:] = w0[ssp], w0[ssm]
+        v["ulb"][:], v["uub"][:], b[bw] = lbu, ubu, w0[iw]
         if lam_x0 is not None and lam_g0 is not None:
             lx, lg = np.asarray(lam_x0, dtype=float).ravel(), np.asarray(lam_g0, dtype=float).ravel()
-            lamx = v["lamx"]
-            lamx[:2 * Np], lamx[2 * Np:2 * Np + N], lamx[2 * Np + N:] = lx[su], lx[ssp], lx[ssm]
-            lamx *= sigma
-            v["nu"][:] = sigma * lg[self._sterm]
+            np.multiply(lx[iw], sigma, out=v["lamx"])
+            np.multiply(lg[self._sterm], sigma, out=v["nu"])
         else:
             v["lamx"][:] = 0.0
             v["nu"][:] = 0.0
@@ -360,16 +366,16 @@ class CompiledSolver:
         v["info"][:] = (np.nan, 0.0, np.nan, np.nan, np.nan, 0.0, 0.0)
         v["Y"][:], v["lamdyn"][:] = np.nan, np.nan
         code = self._lib.nip_solve(self._handle, self._ptr)
-        U, Y, sp, sm, lamx, info = v["U"], v["Y"], v["sp"], v["sm"], v["lamx"], v["info"]
-        w = np.zeros(ocp.V.n)
-        w[su], w[self._sy], w[ssp], w[ssm] = U, Y, sp, sm
+        U, Y, sp, sm, info = v["U"], v["Y"], v["sp"], v["sm"], v["info"]
+        w = np.empty(ocp.V.n)
+        w[iw], w[self._sy] = b[bw], Y
         lam_x = np.zeros(ocp.V.n)
-        lam_x[su], lam_x[ssp], lam_x[ssm] = lamx[:2 * Np], lamx[2 * Np:2 * Np + N], lamx[2 * Np + N:]
-        lam_x /= sigma
-        lam_g = np.zeros(ocp.G.n)
+        lam_x[iw] = v["lamx"] / sigma
+        lam_g = np.empty(ocp.G.n)
         lam_g[self._sdyn], lam_g[self._sterm] = v["lamdyn"] / sigma, v["nu"] / sigma
         # the plan's outputs, terminal state and cost parts (OCP.evaluate), from the simulated outputs
-        y = np.concatenate([[p[nx - 3]], Y])
+        y = np.empty(Np + 1)
+        y[0], y[1:] = p[nx - 3], Y
         Um = U.reshape(Np, 2)
         stage = float(((y[:Np] - r) ** 2).sum() + ocp.lam * Um.sum())
         last = np.empty((N, 3))  # eq. (7): [y, u_heat, u_cool] of each of the last N stages

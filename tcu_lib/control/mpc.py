@@ -594,10 +594,14 @@ class MPC:
         stage = pen = viol = lam_term = math.nan
         w = lam_x = lam_g = None
         if sol is not None:
-            w = np.array(sol["x"]).ravel()
-            lam_x, lam_g = np.array(sol["lam_x"]).ravel(), np.array(sol["lam_g"]).ravel()
+            compiled = "stage" in sol  # the compiled solver: fresh arrays, the plan, its outputs and costs
+            if compiled:
+                w, lam_x, lam_g = sol["x"], sol["lam_x"], sol["lam_g"]
+            else:  # copies: a solver behind buffers (fastcall) returns views that its next call overwrites
+                w = np.array(sol["x"]).ravel()
+                lam_x, lam_g = np.array(sol["lam_x"]).ravel(), np.array(sol["lam_g"]).ravel()
             if np.isfinite(w).all():
-                if "stage" in sol:  # the compiled solver returns the plan, its outputs and costs itself
+                if compiled:
                     U, y, xN, stage, pen = (sol["U"], sol["y"], sol["x_N"], float(sol["stage"]),
                                             float(sol["penalty"]))
                 else:

@@ -102,15 +102,18 @@ class FaultInjector:
             if not isinstance(f, Fault):
                 raise ValueError(f"faults must be Fault objects, got {type(f).__name__}")
         self._stuck: dict[int, tuple[float, float]] = {}
+        self._of_kind = {kind: tuple(f for f in self.faults if f.kind == kind) for kind in KINDS}
 
     def transitions(self, t: int) -> list[str]:
         """Events for faults that begin or end at ``t``."""
+        if not self.faults:
+            return []
         out = [f"fault:{f.kind} begins" for f in self.faults if f.start_s == t]
         out += [f"fault:{f.kind} ends" for f in self.faults if f.end_s == t]
         return out
 
     def _active(self, t: float, kind: str) -> list[Fault]:
-        return [f for f in self.faults if f.kind == kind and f.active(t)]
+        return [f for f in self._of_kind[kind] if f.active(t)]
 
     def configure_plant(self, plant, t: float) -> None:
         """Set the plant's fault attributes for the second starting at ``t``."""

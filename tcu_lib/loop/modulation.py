@@ -25,6 +25,7 @@ Initial state: :math:`e_{-1} = 0` (both sums empty), so the first positive input
 
 from __future__ import annotations
 
+import math
 from collections.abc import Sequence
 
 import numpy as np
@@ -39,14 +40,14 @@ _ONE = 1 << _SHIFT
 
 def _to_units(x: float) -> int:
     """Exact value of the double ``x`` in units of 2**-1074 (an integer)."""
-    n, d = float(x).as_integer_ratio()  # d is a power of two <= 2**1074
-    return n * (_ONE // d)
+    n, d = float(x).as_integer_ratio()  # d = 2**j with j <= 1074, so n * 2**(1074 - j)
+    return n << (_SHIFT + 1 - d.bit_length())
 
 
 def _check(value: float, channel: str, step: int) -> float:
     """Validate one analog input; return it clipped to [0, 1] (within BOUND_TOL)."""
     v = float(value)
-    if not np.isfinite(v):
+    if not math.isfinite(v):
         raise ValueError(f"delta modulation: channel {channel!r} at step {step}: input is {v}, expected a "
                          "finite value in [0, 1]")
     if v < -BOUND_TOL or v > 1.0 + BOUND_TOL:
@@ -109,11 +110,17 @@ class DeltaModulator:
             If an input is NaN, infinite or outside [0, 1] (beyond :data:`BOUND_TOL`); the message names the
             channel and the step. The modulator state is left unchanged.
         """
-        u = np.atleast_1d(np.asarray(u, dtype=float))
-        if u.shape != (len(self.channels),):
-            raise ValueError(f"DeltaModulator.step: expected {len(self.channels)} input(s) for channels "
-                             f"{self.channels}, got shape {u.shape}")
-        vals = [_check(v, c, self.k) for v, c in zip(u, self.channels, strict=True)]
+        # the closed loop's (u_heat, u_cool), a tuple of floats, goes without the round trip through numpy
+        inputs: Sequence[float]
+        if type(u) is tuple and len(u) == len(self.channels) and all(type(v) is float for v in u):
+            inputs = u
+        else:
+            arr = np.atleast_1d(np.asarray(u, dtype=float))
+            if arr.shape != (len(self.channels),):
+                raise ValueError(f"DeltaModulator.step: expected {len(self.channels)} input(s) for channels "
+                                 f"{self.channels}, got shape {arr.shape}")
+            inputs = arr.tolist()
+        vals = [_check(v, c, self.k) for v, c in zip(inputs, self.channels, strict=True)]
         out = np.zeros(len(vals), dtype=np.int8)
         for j, v in enumerate(vals):
             u_units = _to_units(v)

@@ -242,9 +242,9 @@ def run_closed_loop(plant: Plant, controller: Controller,
         while pending and pending[0][0] <= t:
             u = pending.pop(0)[1]
         # ---- modulator and plant: ud = modulator.step(u); y = plant.step(ud) ---------------------------
-        ud = modulator.step(u)
+        ud_heat, ud_cool = modulator.step(u).tolist()
         row: dict[str, Any] = {"t": float(t), "r": r, "T_feed": y_feed, "T_return": y_ret, "u_heat": u[0],
-                               "u_cool": u[1], "ud_heat": int(ud[0]), "ud_cool": int(ud[1])}
+                               "u_cool": u[1], "ud_heat": ud_heat, "ud_cool": ud_cool}
         row.update(plant.truth)
         row.update(info)
         row["fallback"] = int(flags)
@@ -252,7 +252,7 @@ def run_closed_loop(plant: Plant, controller: Controller,
             row["alarm"] = alarm
         row["event"] = "; ".join(events)
         rows.append(row)
-        y_plant = plant.step(int(ud[0]), int(ud[1]))
+        y_plant = plant.step(ud_heat, ud_cool)
     df = pd.DataFrame(rows)
     front = ["t", "r", "T_feed", "T_return", "u_heat", "u_cool", "ud_heat", "ud_cool"]
     tail = [c for c in ("fallback", "alarm", "event") if c in df.columns]

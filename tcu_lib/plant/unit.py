@@ -16,6 +16,8 @@ from .params import WATER, TCUParams, _fluid_domain
 
 def _check_binary(name: str, v: Any) -> int:
     """Return v as 0/1; raise ValueError for anything that is not 0, 1, True or False."""
+    if type(v) is int and 0 <= v <= 1:  # the closed loop's commands, without the checks below
+        return v
     if isinstance(v, (bool, np.bool_)):
         return int(v)
     if is_real(v) and (v == 0 or v == 1):
@@ -115,8 +117,8 @@ class TCUPlant:
         # per-run calibration (B4): b(T) = b0 + b1 T with |b0| <= bias_a, |b1| <= bias_b, so that
         # |b(T)| <= bias_a + bias_b |T| (the IEC 60751 class band); one pair per sensor (feed, return)
         u = self._rng.uniform(-1.0, 1.0, size=4)
-        self._b0 = p.bias_a * u[:2]
-        self._b1 = p.bias_b * u[2:]
+        self._b0 = (p.bias_a * u[:2]).tolist()  # Python floats: the tick's arithmetic without numpy scalars
+        self._b1 = (p.bias_b * u[2:]).tolist()
         # (B5) OU deviations [T_cw (K), q_cw (rel.), T_amb (K), mains voltage (rel.)], stationary start
         sig = np.array([p.T_cw_sigma, p.q_cw_sigma, p.T_amb_sigma, p.mains_sigma])
         tau = np.array([p.T_cw_tau, p.q_cw_tau, p.T_amb_tau, p.mains_tau])
@@ -194,19 +196,19 @@ class TCUPlant:
         for the coming sample), plus ``T_feed_sensor``, ``T_return_sensor`` (lagged sensor temperatures),
         ``bias_feed``, ``bias_return`` [K] (calibration error at the sensor temperature) and ``valve`` (s).
         """
-        x = self._stepper.x
+        x = self._stepper.x.tolist()
         N = self._N
         T_cw, q_cw, T_amb, _ = self._disturbances()
-        S = x[N + 1: N + 3]
+        S, b0, b1 = x[N + 1: N + 3], self._b0, self._b1
         return {
-            "T_feed_true": float(x[1]), "T_return_true": float(x[self._i_ret]),
-            "T_heater": float(x[1]), "T_element": float(x[0]), "T_cooler": float(x[N]),
+            "T_feed_true": x[1], "T_return_true": x[self._i_ret],
+            "T_heater": x[1], "T_element": x[0], "T_cooler": x[N],
             "T_cw": T_cw, "q_cw": q_cw, "T_amb": T_amb,
             "P_heat": float(self._P_heat), "Q_cool": float(self._Q_cool),
             "interlock": 1.0 if self._interlock else 0.0,
-            "T_feed_sensor": float(S[0]), "T_return_sensor": float(S[1]),
-            "bias_feed": float(self._b0[0] + self._b1[0] * S[0]),
-            "bias_return": float(self._b0[1] + self._b1[1] * S[1]),
+            "T_feed_sensor": S[0], "T_return_sensor": S[1],
+            "bias_feed": b0[0] + b1[0] * S[0],
+            "bias_return": b0[1] + b1[1] * S[1],
             "valve": float(self._stepper.s),
         }
 
@@ -228,10 +230,11 @@ class TCUPlant:
 
         A unit without a cooler has no cooling-water flow (q_cw = 0); its T_cw is reported but unused.
         """
-        p, o = self.params, self._ou
+        p = self.params
+        o_cw, o_q, o_amb, o_mains = self._ou.tolist()
         # the flow factor is kept >= 5 % of the mean (a 9.5-sigma event at the default 10 %)
-        q_cw = p.q_cw * max(1.0 + float(o[1]), 0.05) if p.cooler else 0.0
-        return (p.T_cw + self.T_cw_offset + float(o[0]), q_cw, p.T_amb + float(o[2]), 1.0 + float(o[3]))
+        q_cw = p.q_cw * max(1.0 + o_q, 0.05) if p.cooler else 0.0
+        return (p.T_cw + self.T_cw_offset + o_cw, q_cw, p.T_amb + o_amb, 1.0 + o_mains)
 
     def _update_interlock(self) -> None:
         """(B7) Safety thermostat on the tank: trip at T_max, release only below T_max - T_hyst."""
@@ -246,11 +249,11 @@ class TCUPlant:
     def _measure(self, z: np.ndarray) -> tuple[float, float]:
         """(B4) y = quant(T_s + b(T_s) + sigma_y v) for both sensors."""
         p, N = self.params, self._N
-        S = self._stepper.x[N + 1: N + 3]
+        S, b0, b1, v = self._stepper.x[N + 1: N + 3].tolist(), self._b0, self._b1, z.tolist()
         out = []
         for i in range(2):
-            s = float(S[i])
-            y = s + float(self._b0[i]) + float(self._b1[i]) * s + p.sigma_y * float(z[i])
+            s = S[i]
+            y = s + b0[i] + b1[i] * s + p.sigma_y * v[i]
             if p.quant > 0.0:
                 # round half up to the reading grid; round(., 9) keeps clean decimals in logs
                 y = round(math.floor(y / p.quant + 0.5) * p.quant, 9)
