@@ -328,7 +328,8 @@ static void hessian(Prob *P, double wc) {
         }
         /* W[s][t] += sum_q Mc[q][s] M[q][t] for t >= s, four rows s and four columns t at a time in
          * short vectors (sixteen doubles of accumulators in registers; entries left of the diagonal
-         * are written too and never read). Every entry is still the sum over q in order, product then
+         * are written too and never read; with AVX eight columns while they last, 2026-12-23: 7-11 %
+         * less time in C over bench_csolver's 420 solves, the same bytes). Every entry is still the sum over q in order, product then
          * sum (no fused multiply-add), so the result is the scalar loop's to the bit, with or without
          * AVX; per solve 13-16 % (SSE2) and 28-33 % (AVX2) less time than the 2 x 4 scalar version it
          * replaced (interleaved timing of the builds over bench_mpc's solves). */
@@ -338,7 +339,34 @@ static void hessian(Prob *P, double wc) {
         for (int s = 0; s < ci; s += 4) {
             int sr[4];
             for (int v = 0; v < 4; v++) sr[v] = s + v < ci ? s + v : ci - 1;
-            for (int t = s & ~3; t < cp; t += 4) {
+            int t = s & ~3;
+#ifdef __AVX__
+            /* eight columns at a time while they last: eight independent sums in flight hide the latency
+             * of the additions, which four alone do not (each entry's sum and its order are unchanged) */
+            for (; t + 8 <= cp; t += 8) {
+                vd a[4][2] = {{{0.0}}};
+                for (int q = 0; q < rows; q++) {
+                    const double *Mq = M + (size_t)q * ld + t, *Mcq = Mc + (size_t)q * ld;
+                    vd m0, m1;
+                    memcpy(&m0, Mq, sizeof m0);
+                    memcpy(&m1, Mq + 4, sizeof m1);
+                    for (int v = 0; v < 4; v++) {
+                        double c = Mcq[sr[v]];
+                        vd cc = {c, c, c, c};
+                        a[v][0] += cc * m0;
+                        a[v][1] += cc * m1;
+                    }
+                }
+                for (int v = 0; v < 4 && s + v < ci; v++) {
+                    double *Wv = P->W + (size_t)(s + v) * ld + t;
+                    for (int u = 0; u < 4; u++) {
+                        Wv[u] += a[v][0][u];
+                        Wv[u + 4] += a[v][1][u];
+                    }
+                }
+            }
+#endif
+            for (; t < cp; t += 4) {
 #ifdef __AVX__
                 vd a[4] = {{0.0}};
                 for (int q = 0; q < rows; q++) {
