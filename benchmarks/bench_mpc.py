@@ -38,7 +38,8 @@ Everything is measured in this process, the chosen formulation and the paper-lik
 
 Targets: NN-MPC median <= 10 ms, p90 <= 25 ms, max <= 300 ms, no budget overrun, median at
 least 5x below the paper-like formulation; linear MPC median <= 5 ms. The solver-speed targets (NN-MPC median
-<= 1 ms, p99 <= 10 ms, max <= 30 ms; linear MPC on a QP solver median <= 0.3 ms) are printed as checks too.
+<= 1 ms, p99 <= 10 ms, max <= 30 ms, a 56-minute experiment in <= 1 s from the median of three closed
+loops of the compiled row; linear MPC on a QP solver median <= 0.3 ms) are printed as checks too.
 Timings on a shared machine vary by
 10-20 % between runs; the ratios measured in one run are steadier.
 
@@ -210,13 +211,18 @@ def main() -> None:
     nn_x = pick("NN-MPC", "lifted, compiled solver")
     du_x = float(np.abs(nn_x["u"] - nn_c["u"]).max())
     cost_x = max(abs(nn_x["tracking"] / nn_c["tracking"] - 1.0), abs(nn_x["energy"] / nn_c["energy"] - 1.0))
-    per_56 = nn_x["loop_s"] * 3360.0 / duration
+    # the 56-minute target from the median of three closed loops of the compiled row (its own and two more
+    # right now): one loop is a single draw of this machine's speed, which drifts by 10-50 % within minutes
+    loops = [float(nn_x["loop_s"])] + [closed_loop(nn, CONFIGS["lifted, compiled solver"], duration)["loop_s"]
+                                       for _ in range(2)]
+    per_56 = float(np.median(loops)) * 3360.0 / duration
     ratio = {k: nn_c[k] / nn_x[k] for k in ("median", "p90", "p99", "max")}
     print(f"compiled solver against IPOPT (lifted, the same OCP): median {ratio['median']:.1f}x faster per "
           f"tick (p90 {ratio['p90']:.1f}x, p99 {ratio['p99']:.1f}x, max {ratio['max']:.1f}x); closed-loop "
           f"inputs within {du_x:.1e} of IPOPT's at every second, costs within {100 * cost_x:.4f} %; the "
-          f"whole closed loop {nn_x['loop_s']:.2f} s against {nn_c['loop_s']:.2f} s ({per_56:.2f} s per 56 "
-          f"minutes of Table 1's experiment)")
+          f"whole closed loop {nn_x['loop_s']:.2f} s against {nn_c['loop_s']:.2f} s; the compiled row's loop "
+          f"three times: {', '.join(f'{t:.2f}' for t in loops)} s for {duration} s, the median "
+          f"{per_56:.2f} s per 56 minutes of Table 1's experiment")
     nn_s = pick("NN-MPC", "lifted, compiled, sequential starts")
     print(f"parallel starts (compiled solver): sequential / parallel median "
           f"{nn_s['median'] / nn_x['median']:.2f}x, p90 {nn_s['p90'] / nn_x['p90']:.2f}x, p99 "
@@ -281,7 +287,8 @@ def main() -> None:
               ("solver speed: NN-MPC (compiled solver) p99 <= 10 ms", nn_x["p99"] <= 10.0),
               ("solver speed: NN-MPC (compiled solver) max <= 30 ms", nn_x["max"] <= 30.0),
               ("solver speed: compiled solver's closed-loop costs within 0.1 % of IPOPT's", cost_x <= 1e-3),
-              ("solver speed: a 56-minute NN-MPC experiment in <= 1 s (compiled solver)", per_56 <= 1.0),
+              ("solver speed: a 56-minute NN-MPC experiment in <= 1 s (compiled solver, median of 3 loops)",
+               per_56 <= 1.0),
               (f"solver speed: linear MPC on a QP solver median <= 0.3 ms ({best_qp['formulation']})",
                best_qp["median"] <= 0.3),
               *([("do-mpc solves the same OCP (first plans within 1e-5)", peer_du <= 1e-5),

@@ -46,8 +46,9 @@ Speed (``benchmarks/bench_mpc.py``, closed loop of 400 ticks, 2026-12-22): ticks
 IPOPT's in the median; warm solves take IPOPT's number of iterations or fewer in the median
 (``benchmarks/bench_compiled.py``); an iteration costs 0.15-0.2 ms on these machines, about half of it the
 condensed Hessian (perf, by hand). Where a sum's order allows it, the dense linear algebra runs several
-independent sums side by side in short vectors (the Hessian's kernel; :math:`K^{-1} J^\top` for all
-terminal rows in one pass; the :math:`J^\top G J` term of K column block by column block), and an
+independent sums side by side in short vectors (the Hessian's kernel, eight columns at a time with AVX;
+:math:`K^{-1} J^\top` for all terminal rows in one pass; the :math:`J^\top G J` term of K column block by
+column block), and an
 iteration's derivatives reuse the forward pass of the line search's accepted point instead of simulating
 it again: on 2026-12-23 that took 24 % off the time spent in C over the 420 solves of a closed loop, with
 the same bytes out (``benchmarks/bench_csolver.py --against c9a525f``: the same solves replayed on both
