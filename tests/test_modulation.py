@@ -106,6 +106,7 @@ def test_units_are_the_exact_value(x):
 def test_tuple_input_errors_name_channel_and_step():
     dm = DeltaModulator()
     dm.step((0.2, 0.1))
+    error = dm.error.copy()
     with pytest.raises(ValueError, match=r"channel 'cool' at step 1: input is nan"):
         dm.step((0.2, float("nan")))
     with pytest.raises(ValueError, match=r"channel 'heat' at step 1: input 1.5 is outside"):
@@ -115,6 +116,13 @@ def test_tuple_input_errors_name_channel_and_step():
     with pytest.raises(ValueError, match=r"channel 'heat' at step 1: input is nan"):
         dm.step((None, 0.0))  # not all floats: the numpy route, where None is NaN
     assert dm.k == 1
+    np.testing.assert_array_equal(dm.error, error)  # a failed step leaves the state as it was
+    # within the tolerance outside [0, 1]: clipped to the bound on the tuple route as on the array route
+    by_array = DeltaModulator()
+    by_array.step(np.array([0.2, 0.1]))
+    for u in ((1.0 + 0.5 * BOUND_TOL, -0.5 * BOUND_TOL), (-BOUND_TOL, 1.0 + BOUND_TOL)):
+        np.testing.assert_array_equal(dm.step(u), by_array.step(np.array(u)))
+        np.testing.assert_array_equal(dm.error, by_array.error)
 
 
 def test_error_property_tracks_exact_error():

@@ -44,15 +44,15 @@ policy of the controller is unchanged.
 
 Speed (``benchmarks/bench_mpc.py``, closed loop of 400 ticks, 2026-12-22): ticks about 6x faster than
 IPOPT's in the median; warm solves take IPOPT's number of iterations or fewer in the median
-(``benchmarks/bench_compiled.py``); an iteration costs 0.15-0.2 ms on these machines, about half of it the
-condensed Hessian (perf, by hand). Where a sum's order allows it, the dense linear algebra runs several
-independent sums side by side in short vectors (the Hessian's kernel, eight columns at a time with AVX;
-:math:`K^{-1} J^\top` for all terminal rows in one pass; the :math:`J^\top G J` term of K column block by
-column block), and an
-iteration's derivatives reuse the forward pass of the line search's accepted point instead of simulating
-it again: on 2026-12-23 that took 24 % off the time spent in C over the 420 solves of a closed loop, with
-the same bytes out (``benchmarks/bench_csolver.py --against c9a525f``: the same solves replayed on both
-builds, interleaved, in one process).
+(``benchmarks/bench_compiled.py``); an iteration cost 0.15-0.2 ms on these machines before the changes of
+2026-12-23 and about 0.1 ms after them, about half of it the condensed Hessian (perf, by hand). Where a
+sum's order allows it, the dense linear algebra runs several independent sums side by side in short vectors
+(the Hessian's kernel; :math:`K^{-1} J^\top` for all terminal rows in one pass; the :math:`J^\top G J` term
+of K column block by column block), and an iteration's derivatives reuse the forward pass of the line
+search's accepted point instead of simulating it again: on 2026-12-23 those took 24 % off the time spent in
+C over the 420 solves of a closed loop, with the same bytes out (``benchmarks/bench_csolver.py --against
+c9a525f``: the same solves replayed on both builds, interleaved, in one process); the Hessian's update of W
+eight columns at a time with AVX (instead of four) another 5-11 % (``--against 599e246``).
 
 A warm solve whose optimality error has not fallen tenfold in :data:`STALL_ITERS` iterations stops
 (``ip_warm_start_stalled``): started near the end of the central path with a wrong guess of the active
@@ -348,8 +348,8 @@ class CompiledSolver:
         # IPOPT's gradient-based scaling of the objective at the initial point (nlp_scaling_max_gradient
         # 100; fixed variables left out): the solver runs on sigma * f, whose multipliers are sigma times
         # the problem's, with the same tolerance and barrier parameters as IPOPT's scaled problem. The
-        # tracking term's largest entry is 2 wc max|y - r| (rounding is monotone: the same number as the
-        # largest of the products)
+        # tracking term's largest entry is 2 wc max|y - r| (rounding is monotone: for a finite 2 wc the same
+        # number as the largest of the products; the MPC's cost weights are 0 or 1)
         grad = max(rho if soft else 0.0, wc * ocp.lam if (ubu > lbu).any() else 0.0,
                    2.0 * wc * float(np.abs(w0[self._sy][:Np - 1] - r).max(initial=0.0)))
         sigma = min(1.0, 100.0 / grad) if grad > 0.0 else 1.0

@@ -328,11 +328,12 @@ static void hessian(Prob *P, double wc) {
         }
         /* W[s][t] += sum_q Mc[q][s] M[q][t] for t >= s, four rows s and four columns t at a time in
          * short vectors (sixteen doubles of accumulators in registers; entries left of the diagonal
-         * are written too and never read; with AVX eight columns while they last, 2026-12-23: 5-11 %
-         * less time in C over bench_csolver's 420 solves, the same bytes). Every entry is still the sum over q in order, product then
+         * are written too and never read). Every entry is still the sum over q in order, product then
          * sum (no fused multiply-add), so the result is the scalar loop's to the bit, with or without
          * AVX; per solve 13-16 % (SSE2) and 28-33 % (AVX2) less time than the 2 x 4 scalar version it
-         * replaced (interleaved timing of the builds over bench_mpc's solves). */
+         * replaced (interleaved timing of the builds over bench_mpc's solves). With AVX, eight columns
+         * (32 doubles of accumulators) while they last: 5-11 % less time in C again over bench_csolver's
+         * 420 solves, the same bytes (2026-12-23). */
         int cp = (ci + 3) & ~3;
         for (int q = 0; q < rows; q++)
             for (int t = ci; t < cp; t++) M[(size_t)q * ld + t] = 0.0;
