@@ -260,6 +260,24 @@ def test_hand_written_bptt_equals_autograd(fitted_model, subsequences):
         torch.testing.assert_close(a, b, rtol=1e-11, atol=1e-14)
 
 
+def test_hand_written_bptt_equals_autograd_two_outputs():
+    """The same with two outputs and one input: the windows of the recurrence hold N n_y interleaved outputs
+    (a window view that slid by one entry instead of n_y would pass the single-output test above)."""
+    model = NNARX(N=3, hidden=5, n_y=2, n_u=1, seed=2)
+    g = torch.Generator().manual_seed(0)
+    ys = torch.rand(7, 30, 2, generator=g, dtype=torch.float64)
+    us = torch.rand(7, 30, 1, generator=g, dtype=torch.float64)
+    results = []
+    for fn in (nnarx_losses._free_run_scaled, nnarx_losses._free_run_reference):
+        model.zero_grad()
+        value, y_hat = fn(model, ys, us, 5, return_predictions=True)
+        value.backward()
+        results.append([y_hat.detach(), value.detach()] + [p.grad.clone() for p in model.parameters()])
+    model.zero_grad()
+    for a, b in zip(*results, strict=True):
+        torch.testing.assert_close(a, b, rtol=1e-11, atol=1e-14)  # as above: the same sums reordered
+
+
 def test_sampler_windows_and_weights():
     """Windows are slices of the data; experiments are drawn in proportion to their number of windows."""
     lengths = (60, 150)

@@ -7,7 +7,9 @@ r"""The training criterion of the NNARX, eq. (13), in its two readings, and the 
 
 Both discount the first :math:`N_w` predictions (the washout). The free run has a hand-written
 backpropagation through time (:class:`_FreeRun`, checked against autograd in the tests): a paper-sized epoch
-takes about 7 ms against 22 ms for the same recurrence recorded by autograd (``benchmarks/bench_nnarx.py``).
+takes about 9 ms against 31 ms for the same recurrence recorded by autograd (``benchmarks/bench_nnarx.py``).
+Both loops over time take the views of all steps from one ``unbind`` each: indexing a tensor from Python
+costs more than a step's arithmetic on these sizes (84 x 10 activations).
 """
 
 from __future__ import annotations
@@ -83,13 +85,20 @@ def _free_run_forward(drive: torch.Tensor, Y0: torch.Tensor, W_y: torch.Tensor, 
     Yfull = torch.empty(S, N + P, n_y, dtype=drive.dtype)
     Yfull[:, :N] = Y0
     Hs = torch.empty(P, S, hidden, dtype=drive.dtype)
-    W_yT, U0T = W_y.T, U0.T
+    # W_y is a strided slice of U_1: made contiguous once here, as the product of every step would otherwise
+    # copy it (the same contiguous matrix the product makes, so the same sums)
+    W_yT, U0T = W_y.T.contiguous(), U0.T
+    # the views of every step made at once (a Python-level index costs more than the step's arithmetic):
+    # window j is Yfull[:, j:j+N] flattened to (S, N n_y), a strided view of the same memory
+    windows = Yfull.view(S, (N + P) * n_y).unfold(1, N * n_y, n_y).unbind(1)
+    drives, hs, outs = drive.unbind(0), Hs.unbind(0), Yfull.unbind(1)
     for j in range(P):
+        h = hs[j]
         # eq. (10): eta_1 = tanh(W_1 u_k + U_1 x_k + b_1) = tanh(drive_k + W_y Y_k)
-        torch.addmm(drive[j], Yfull[:, j:j + N].reshape(S, N * n_y), W_yT, out=Hs[j])
-        torch.tanh_(Hs[j])
+        torch.addmm(drives[j], windows[j], W_yT, out=h)
+        h.tanh_()
         # eq. (9): y_{k+1} = U_0 eta_1 + b_0, fed back into the next windows
-        Yfull[:, N + j] = torch.addmm(b0, Hs[j], U0T)
+        torch.addmm(b0, h, U0T, out=outs[N + j])
     return Yfull, Hs
 
 
@@ -119,13 +128,19 @@ class _FreeRun(torch.autograd.Function):
         N, n_y = Yfull.shape[1] - P, Yfull.shape[2]
         G = grad_y.transpose(0, 1).contiguous()  # (P, S, n_y), direct loss gradients
         D = 1.0 - Hs * Hs  # tanh' = 1 - tanh^2
-        buf = torch.zeros(N + P, S, n_y, dtype=Hs.dtype)  # gradient w.r.t. Yfull[:, i], via later windows
+        # gradient w.r.t. Yfull[:, i] via the later windows, laid out like Yfull so that the window of step j
+        # is a (S, N n_y) view that the product dPre_j W_y adds into as it is
+        buf = torch.zeros(S, N + P, n_y, dtype=Hs.dtype)
+        buf_windows = buf.view(S, (N + P) * n_y).unfold(1, N * n_y, n_y).unbind(1)
+        buf_rows = buf.unbind(1)
         dPre = torch.empty_like(Hs)
         GY = torch.empty(P, S, n_y, dtype=Hs.dtype)
+        gs, gys, ds, dps = G.unbind(0), GY.unbind(0), D.unbind(0), dPre.unbind(0)
+        W_yc = W_y.contiguous()  # once, not by every step's product
         for j in range(P - 1, -1, -1):
-            gy = torch.add(G[j], buf[N + j], out=GY[j])
-            torch.mul(gy @ U0, D[j], out=dPre[j])
-            buf[j:j + N] += (dPre[j] @ W_y).view(S, N, n_y).transpose(0, 1)
+            gy = torch.add(gs[j], buf_rows[N + j], out=gys[j])
+            torch.mul(gy @ U0, ds[j], out=dps[j])
+            buf_windows[j].add_(dps[j] @ W_yc)
         windows = _windows(Yfull, N)[:, :P].transpose(0, 1).reshape(P * S, N * n_y)
         d_drive = dPre
         d_W_y = dPre.reshape(P * S, hidden).T @ windows
