@@ -1,14 +1,18 @@
 """Multi-rate closed loop: schema, timing, determinism, delays, real-time budget and fallbacks."""
 
+import math
+
 import numpy as np
 import pandas as pd
 import pytest
+from hypothesis import given
+from hypothesis import strategies as st
 
 from tcu_lib.events import Fallback
-from tcu_lib.loop.modulation import delta_modulate
+from tcu_lib.loop.modulation import BOUND_TOL, delta_modulate
 from tcu_lib.loop.pi import MeasuredOutput, PIController
 from tcu_lib.loop.references import Steps
-from tcu_lib.loop.simulate import run_closed_loop
+from tcu_lib.loop.simulate import _validate_input, run_closed_loop
 from tcu_lib.plant import TCUPlant
 
 REF = Steps((0.0, 120.0), (45.0, 55.0), 300.0)
@@ -104,6 +108,24 @@ def test_bad_controller_output_falls_back(bad, match):
     assert log.u_heat.iloc[6:12].eq(0.4).all()
     assert "controller_error: ValueError" in log.event.iloc[6] and match in log.event.iloc[6]
     assert log.u_heat.iloc[12] == 0.2
+
+
+_EDGES = [0.0, -0.0, 1.0, -BOUND_TOL, 1.0 + BOUND_TOL, -2 * BOUND_TOL, 1.0 + 2 * BOUND_TOL, 5e-324, -5e-324,
+          math.nextafter(1.0, 2.0), math.nan, math.inf, -math.inf]
+
+
+@given(st.tuples(st.one_of(st.sampled_from(_EDGES), st.floats(-0.5, 1.5)),
+                 st.one_of(st.sampled_from(_EDGES), st.floats(-0.5, 1.5))))
+def test_validate_input_pair_of_floats_as_the_array_route(u):
+    """A tuple of two floats (what the PI and the MPC return) skips numpy when the clip is the identity; it
+    must give what the numpy route gives a list of the same values: the same floats to the sign of a zero, or
+    the same error."""
+    def outcome(v):
+        try:
+            return tuple((x, math.copysign(1.0, x)) for x in _validate_input(v))
+        except ValueError as exc:
+            return str(exc)
+    assert outcome(u) == outcome(list(u))
 
 
 def test_controller_exception_does_not_stop_the_loop():

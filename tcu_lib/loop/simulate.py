@@ -59,6 +59,12 @@ def _delay_seconds(delay: str | int, solve_time: float) -> int:
 
 
 def _validate_input(u: Any) -> tuple[float, float]:
+    if type(u) is tuple and len(u) == 2:  # what the PI and the MPC return: a pair of floats
+        a, b = u
+        # already inside [0, 1] (and not -0.0, whose clip is numpy's business): the clip below is the identity
+        if (type(a) is float and type(b) is float and 0.0 <= a <= 1.0 and 0.0 <= b <= 1.0
+                and math.copysign(1.0, a) > 0.0 and math.copysign(1.0, b) > 0.0):
+            return a, b
     arr = np.asarray(u, dtype=float).reshape(-1)
     if arr.shape != (2,):
         raise ValueError(f"controller returned {arr.shape[0]} inputs, expected 2 (u_heat, u_cool)")
