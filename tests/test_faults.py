@@ -98,3 +98,22 @@ def test_bad_faults_raise(kwargs, match):
 def test_every_kind_has_a_default_or_none():
     for kind, default in KINDS.items():
         assert Fault(kind, 0, 1).value == default
+
+
+def test_no_faults_acts_as_faults_that_are_not_active():
+    """An injector without faults (its short route) does what one whose faults are all inactive at t does:
+    the same plant settings (values and types), readings, reference and controller outcome."""
+    idle = FaultInjector([Fault(kind, 10**6, 10**6 + 1) for kind in KINDS])
+    plants = [TCUPlant(seed=0), TCUPlant(seed=0)]
+    settings = []
+    for injector, plant in zip((FaultInjector(), idle), plants, strict=True):
+        # leftovers of a fault, which both must undo
+        plant.T_cw_offset, plant.heater_factor, plant.valve_stuck_closed = 3.0, 0.5, True
+        injector.configure_plant(plant, 7)
+        settings.append([(type(v), v) for v in (plant.T_cw_offset, plant.heater_factor,
+                                                 plant.valve_stuck_closed)])
+    assert settings[0] == settings[1]
+    for injector in (FaultInjector(), idle):
+        assert injector.measurement(7, (50.5, 48.0)) == (50.5, 48.0)
+        assert injector.reference(7, 55.0) == 55.0 and injector.solver_outcome(7) is None
+        assert injector.transitions(7) == []

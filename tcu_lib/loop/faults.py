@@ -123,6 +123,9 @@ class FaultInjector:
                 raise ValueError(f"faults: {type(plant).__name__} has no fault hooks (T_cw_offset, "
                                  "heater_factor, valve_stuck_closed) for the plant faults requested")
             return
+        if not self.faults:  # what the lines below set when no fault is active
+            plant.T_cw_offset, plant.heater_factor, plant.valve_stuck_closed = 0, 1.0, False
+            return
         plant.T_cw_offset = sum(f.magnitude for f in self._active(t, "cooling_water_step"))
         plant.heater_factor = min([f.magnitude for f in self._active(t, "heater_degraded")] + [1.0])
         plant.valve_stuck_closed = bool(self._active(t, "valve_stuck_closed"))
@@ -130,6 +133,8 @@ class FaultInjector:
     def measurement(self, t: float, y: tuple[float, float]) -> tuple[float, float]:
         """What the sensors read at ``t`` given the plant's measurement ``y``."""
         y_feed, y_ret = y
+        if not self.faults:
+            return y_feed, y_ret
         for i, f in enumerate(self.faults):
             if f.kind == "sensor_stuck":
                 if f.active(t):
@@ -144,11 +149,15 @@ class FaultInjector:
 
     def reference(self, t: float, r: float) -> float:
         """The reference the controller sees at ``t`` (an unreachable one during that fault)."""
+        if not self.faults:
+            return r
         faults = self._active(t, "reference_unreachable")
         return faults[-1].magnitude if faults else r
 
     def solver_outcome(self, t: float) -> str | None:
         """``"failure"``, ``"timeout"`` or None for a controller call at ``t``."""
+        if not self.faults:
+            return None
         if self._active(t, "solver_failure"):
             return "failure"
         if self._active(t, "solver_timeout"):
