@@ -278,6 +278,53 @@ def test_hand_written_bptt_equals_autograd_two_outputs():
         torch.testing.assert_close(a, b, rtol=1e-11, atol=1e-14)  # as above: the same sums reordered
 
 
+def _indexed_free_run(drive, Y0, W_y, U0, b0, G):
+    """The free run and its backward as first written, every step indexing the tensors (the reference of
+    the test below: the per-step views of losses.py must do the same arithmetic)."""
+    P, S, hidden = drive.shape
+    N, n_y = Y0.shape[1], Y0.shape[2]
+    Yfull = torch.empty(S, N + P, n_y, dtype=drive.dtype)
+    Yfull[:, :N] = Y0
+    Hs = torch.empty(P, S, hidden, dtype=drive.dtype)
+    for j in range(P):
+        torch.addmm(drive[j], Yfull[:, j:j + N].reshape(S, N * n_y), W_y.T, out=Hs[j])
+        torch.tanh_(Hs[j])
+        Yfull[:, N + j] = torch.addmm(b0, Hs[j], U0.T)
+    D = 1.0 - Hs * Hs
+    buf = torch.zeros(N + P, S, n_y, dtype=Hs.dtype)
+    dPre, GY = torch.empty_like(Hs), torch.empty(P, S, n_y, dtype=Hs.dtype)
+    for j in range(P - 1, -1, -1):
+        gy = torch.add(G[j], buf[N + j], out=GY[j])
+        torch.mul(gy @ U0, D[j], out=dPre[j])
+        buf[j:j + N] += (dPre[j] @ W_y).view(S, N, n_y).transpose(0, 1)
+    return Yfull, Hs, dPre, GY
+
+
+@pytest.mark.parametrize(("n_y", "n_u"), [(1, 2), (2, 1), (3, 2)])
+def test_free_run_loops_are_the_indexed_loops_to_the_bit(n_y, n_u):
+    """The forward recurrence and the backward's loop give the bits of the per-step indexing form."""
+    model = NNARX(N=4, hidden=6, n_y=n_y, n_u=n_u, seed=1)
+    g = torch.Generator().manual_seed(1)
+    ys = torch.rand(9, 40, n_y, generator=g, dtype=torch.float64)
+    us = torch.rand(9, 40, n_u, generator=g, dtype=torch.float64)
+    P = 40 - 1 - model.N
+    Y0 = ys[:, 1:model.N + 1]
+    G = torch.rand(P, 9, n_y, generator=g, dtype=torch.float64)
+    with torch.no_grad():  # plain tensors, as the backward sees them
+        drive, W_y = nnarx_losses._free_run_drive(model, us, P)
+        Yfull, Hs, dPre, GY = _indexed_free_run(drive, Y0, W_y, model.U0, model.b0, G)
+        new_Yfull, new_Hs = nnarx_losses._free_run_forward(drive, Y0, W_y, model.U0, model.b0)
+    assert torch.equal(new_Yfull, Yfull) and torch.equal(new_Hs, Hs)
+
+    class Ctx:  # what autograd hands the backward: the tensors its forward saved
+        saved_tensors = (Yfull, Hs, W_y, model.U0.detach())
+    with torch.no_grad():
+        d_drive, _, d_W_y, d_U0, d_b0 = nnarx_losses._FreeRun.backward(Ctx(), G.transpose(0, 1))
+    assert torch.equal(d_drive, dPre)
+    windows = nnarx_losses._windows(Yfull, model.N)[:, :P].transpose(0, 1).reshape(P * 9, -1)
+    assert torch.equal(d_W_y, dPre.reshape(P * 9, -1).T @ windows) and torch.equal(d_b0, GY.sum(dim=(0, 1)))
+
+
 def test_sampler_windows_and_weights():
     """Windows are slices of the data; experiments are drawn in proportion to their number of windows."""
     lengths = (60, 150)

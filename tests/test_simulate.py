@@ -114,15 +114,18 @@ _EDGES = [0.0, -0.0, 1.0, -BOUND_TOL, 1.0 + BOUND_TOL, -2 * BOUND_TOL, 1.0 + 2 *
           math.nextafter(1.0, 2.0), math.nan, math.inf, -math.inf]
 
 
-@given(st.tuples(st.one_of(st.sampled_from(_EDGES), st.floats(-0.5, 1.5)),
-                 st.one_of(st.sampled_from(_EDGES), st.floats(-0.5, 1.5))))
+_VALUES = st.one_of(st.sampled_from(_EDGES), st.floats(-0.5, 1.5),
+                    st.floats(0.0, 1.0).map(np.float64), st.sampled_from([0, 1, True, False]))
+
+
+@given(st.tuples(_VALUES, _VALUES))
 def test_validate_input_pair_of_floats_as_the_array_route(u):
     """A tuple of two floats (what the PI and the MPC return) skips numpy when the clip is the identity; it
-    must give what the numpy route gives a list of the same values: the same floats to the sign of a zero, or
-    the same error."""
+    must give what the numpy route gives a list of the same values: Python floats of the same values, to the
+    sign of a zero, or the same error (numpy floats, ints and bools take the numpy route)."""
     def outcome(v):
         try:
-            return tuple((x, math.copysign(1.0, x)) for x in _validate_input(v))
+            return tuple((type(x), x, math.copysign(1.0, x)) for x in _validate_input(v))
         except ValueError as exc:
             return str(exc)
     assert outcome(u) == outcome(list(u))

@@ -85,9 +85,7 @@ def _free_run_forward(drive: torch.Tensor, Y0: torch.Tensor, W_y: torch.Tensor, 
     Yfull = torch.empty(S, N + P, n_y, dtype=drive.dtype)
     Yfull[:, :N] = Y0
     Hs = torch.empty(P, S, hidden, dtype=drive.dtype)
-    # W_y is a strided slice of U_1: made contiguous once here, as the product of every step would otherwise
-    # copy it (the same contiguous matrix the product makes, so the same sums)
-    W_yT, U0T = W_y.T.contiguous(), U0.T
+    W_yT, U0T = W_y.T, U0.T
     # the views of every step made at once (a Python-level index costs more than the step's arithmetic):
     # window j is Yfull[:, j:j+N] flattened to (S, N n_y), a strided view of the same memory
     windows = Yfull.view(S, (N + P) * n_y).unfold(1, N * n_y, n_y).unbind(1)
@@ -136,11 +134,10 @@ class _FreeRun(torch.autograd.Function):
         dPre = torch.empty_like(Hs)
         GY = torch.empty(P, S, n_y, dtype=Hs.dtype)
         gs, gys, ds, dps = G.unbind(0), GY.unbind(0), D.unbind(0), dPre.unbind(0)
-        W_yc = W_y.contiguous()  # once, not by every step's product
         for j in range(P - 1, -1, -1):
             gy = torch.add(gs[j], buf_rows[N + j], out=gys[j])
             torch.mul(gy @ U0, ds[j], out=dps[j])
-            buf_windows[j].add_(dps[j] @ W_yc)
+            buf_windows[j].add_(dps[j] @ W_y)
         windows = _windows(Yfull, N)[:, :P].transpose(0, 1).reshape(P * S, N * n_y)
         d_drive = dPre
         d_W_y = dPre.reshape(P * S, hidden).T @ windows
