@@ -17,7 +17,7 @@ from tcu_lib.control import MPC
 from tcu_lib.control.equilibrium import EquilibriumSolver
 from tcu_lib.control.fastcall import BufferedFunction
 from tcu_lib.control.prediction import PredictionModel
-from tcu_lib.control.qp import QP_SOLVERS, qp_solver
+from tcu_lib.control.qp import CONIC_SOLVERS, qp_solver
 from tcu_lib.loop.references import BENCHMARK_STEPS
 from tcu_lib.loop.simulate import run_closed_loop
 from tcu_lib.models.linear import LinearModel
@@ -90,7 +90,7 @@ def test_named_call_takes_defaults_like_the_plain_call():
     np.testing.assert_allclose(got["x"], [3.0, -1.0], atol=1e-7)
 
 
-@pytest.mark.parametrize("solver", QP_SOLVERS)
+@pytest.mark.parametrize("solver", CONIC_SOLVERS)
 def test_qp_solver_equals_the_plain_call_along_a_closed_loop(solver):
     """A buffer keeps its memory and work memory between calls (hpipm's conic returns other plans behind a
     reused buffer: module notes), a plain call gets fresh work memory. The problems of 100

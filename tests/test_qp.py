@@ -80,7 +80,7 @@ def test_closed_loop_costs_match_ipopt():
 
 
 def test_qp_solver_errors():
-    msg = r"qp_solver must be one of \('hpipm', 'qpoases'\) or None, got 'osqp'"
+    msg = r"qp_solver must be one of \('hpipm', 'qpoases', 'compiled'\) or None, got 'osqp'"
     with pytest.raises(ValueError, match=msg):
         MPC(LIN, qp_solver="osqp")
     from tcu_lib.models.nnarx import NNARX
@@ -88,8 +88,11 @@ def test_qp_solver_errors():
     nn = NNARX(N=2, hidden=3, n_u=2, n_y=1, seed=0)
     with pytest.raises(ValueError, match="qp_solver applies to the linear model"):
         MPC(nn, horizon=4, qp_solver="hpipm")
-    with pytest.raises(ValueError, match="qp_solver must be one of"):
-        qp_solver("q", "highs", MPC(LIN).ocp.nlp)
+    with pytest.raises(ValueError, match=r"qp_solver: solver must be one of CasADi's \('hpipm', 'qpoases'\), "
+                                         r"got 'compiled'"):
+        qp_solver("q", "compiled", MPC(LIN).ocp.nlp)  # the compiled one is not a CasADi conic
+    with pytest.raises(ValueError, match="qp_solver='compiled' solves the condensed QP.*'multiple_shooting'"):
+        MPC(LIN, qp_solver="compiled", formulation="multiple_shooting")
 
 
 def test_qp_status_names_failures():
@@ -100,15 +103,20 @@ def test_qp_status_names_failures():
 
 def test_infeasible_hard_qp_falls_back():
     """A weak heater makes the hard terminal equality infeasible: the QP solver fails, the MPC reports
-    qp_failed and its fallback acts; the soft problem with the same solver heats at full power."""
+    qp_failed (CasADi's QP solvers) or, for the compiled solver, repeats the solve with IPOPT, which fails
+    too; then its fallback acts. The soft problem with the same solver heats at full power."""
     weak = LinearModel(a=0.4, b_h=0.05, b_c=-2.0, Q=np.diag([1e-3, 1e-3]), R=0.01)
     x0 = np.array([40.0, 40.0])
     for solver in QP_SOLVERS:
         hard = MPC(weak, qp_solver=solver, terminal="hard")
         sol = hard.solve(x0, 45.0)
-        assert not sol.success and sol.status == "qp_failed"
+        assert not sol.success
+        if solver == "compiled":
+            assert sol.starts == ("cold", "cold/ipopt") and sol.status != "Solve_Succeeded"
+        else:
+            assert sol.status == "qp_failed" and sol.starts == ("cold",)
         u = hard.step(x0, 45.0)
-        assert "solver_failed: qp_failed" in hard.event and u == (0.0, 0.0)
+        assert "solver_failed: " in hard.event and u == (0.0, 0.0)
         soft = MPC(weak, qp_solver=solver).solve(x0, 45.0)
         assert soft.success and soft.terminal_relaxed
         np.testing.assert_allclose(soft.u0, [1.0, 0.0], atol=1e-6)

@@ -150,24 +150,26 @@ def compiler_identity(command: tuple[str, ...]) -> str:
     return f"{' '.join(command)}: {lines[0] if lines else ''} (exit {res.returncode})"
 
 
-def library_path() -> Path:
-    """Where the compiled solver lives: ``<cache>/nnarx_ip-<hash of source, flags, machine, compiler>.so``."""
+def library_path(source: Path = SOURCE) -> Path:
+    """Where the compiled ``source`` lives: ``<cache>/<stem>-<hash of source, flags, machine, compiler>.so``
+    (``nnarx_ip-...so`` for this module's solver; :mod:`tcu_lib.control.linear_qp` builds its own)."""
     cache = Path(os.environ.get("TCU_CACHE_DIR", "") or CACHE)
-    key = hashlib.sha256(SOURCE.read_bytes() + " ".join(CFLAGS).encode() + platform.machine().encode()
+    key = hashlib.sha256(source.read_bytes() + " ".join(CFLAGS).encode() + platform.machine().encode()
                          + compiler_identity(compiler()).encode())
-    return cache / f"nnarx_ip-{key.hexdigest()[:16]}.so"
+    return cache / f"{source.stem}-{key.hexdigest()[:16]}.so"
 
 
-def build(force: bool = False) -> Path:
-    """Compile ``csrc/nnarx_ip.c`` into the cache unless it is there already; returns the library's path."""
-    target = library_path()
+def build(force: bool = False, source: Path = SOURCE) -> Path:
+    """Compile ``source`` (default ``csrc/nnarx_ip.c``) into the cache unless it is there already; returns
+    the library's path."""
+    target = library_path(source)
     if target.exists() and not force:
         return target
     target.parent.mkdir(parents=True, exist_ok=True)
-    fd, tmp = tempfile.mkstemp(dir=target.parent, prefix=".nnarx_ip-", suffix=".so.tmp")
+    fd, tmp = tempfile.mkstemp(dir=target.parent, prefix=f".{source.stem}-", suffix=".so.tmp")
     os.close(fd)
     try:
-        compile_library(SOURCE, Path(tmp))
+        compile_library(source, Path(tmp))
         os.replace(tmp, target)
     finally:
         if os.path.exists(tmp):
@@ -176,7 +178,7 @@ def build(force: bool = False) -> Path:
 
 
 def compile_library(source: Path, target: Path) -> None:
-    """``source`` (a version of ``csrc/nnarx_ip.c``) compiled into the shared library ``target`` with
+    """``source`` (a C file of ``csrc/``) compiled into the shared library ``target`` with
     :func:`compiler` and :data:`CFLAGS`; a clear error with the compiler's messages when that fails."""
     cmd = [*compiler(), *CFLAGS, "-o", str(target), str(source), "-lm"]
     res = subprocess.run(cmd, capture_output=True, text=True, check=False)

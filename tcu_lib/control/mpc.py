@@ -120,10 +120,11 @@ from .equilibrium import Equilibrium, EquilibriumSolver
 from .estimators import HistoryEstimator, KalmanEstimator
 from .fastcall import BufferedFunction
 from .ipopt import IPOPT_QUIET, STATUS_CODES, SUCCESS_STATUSES
+from .linear_qp import CompiledQP
 from .ocp import DERIVATIVES, FORMULATIONS, OCP
 from .prediction import PredictionModel
+from .qp import QP_SOLVERS, qp_status
 from .qp import qp_solver as build_qp_solver
-from .qp import qp_status
 from .solution import TERMINAL_TOL, MPCSolution
 from .starts import ParallelStarts, parallel_by_default, toward_target
 
@@ -198,9 +199,12 @@ class MPC:
     derivatives : {"hand", "casadi"}
         Derivatives of the lifted NNARX problem: hand-written in matrix form (:mod:`tcu_lib.control.lifted`,
         default) or CasADi's automatic ones (the same values; ``benchmarks/bench_mpc.py`` times both).
-    qp_solver : {None, "hpipm", "qpoases"}
-        Linear model only: solve eq. (16), a convex QP, with this QP solver instead of IPOPT
-        (:mod:`tcu_lib.control.qp`; one solve per tick, no second guess). None (default): IPOPT.
+    qp_solver : {None, "hpipm", "qpoases", "compiled"}
+        Linear model only: solve eq. (16), a convex QP, with this QP solver instead of IPOPT (one solve per
+        tick, no second guess): CasADi's hpipm or qpOASES (:mod:`tcu_lib.control.qp`), or the compiled
+        interior-point QP solver of :mod:`tcu_lib.control.linear_qp` (a condensed formulation only; needs
+        a C compiler; a solve that fails is repeated with IPOPT from the same guess, before any fallback).
+        None (default): IPOPT.
     ipopt_options : dict, optional
         Extra IPOPT options (names without the ``ipopt.`` prefix) for every solve.
     solver : {"ipopt", "compiled"}
@@ -305,6 +309,11 @@ class MPC:
         if qp_solver is not None and self.m.kind != "linear":
             raise ValueError(f"MPC: qp_solver applies to the linear model (eq. 16 with eq. 4 is a QP); the "
                              f"NNARX problem is a nonconvex NLP, got qp_solver={qp_solver!r}")
+        if qp_solver is not None and qp_solver not in QP_SOLVERS:
+            raise ValueError(f"MPC: qp_solver must be one of {QP_SOLVERS} or None, got {qp_solver!r}")
+        if qp_solver == "compiled" and formulation == "multiple_shooting":
+            raise ValueError("MPC: qp_solver='compiled' solves the condensed QP (formulation 'lifted' or "
+                             "'single_shooting'), got formulation 'multiple_shooting'")
         self.qp_solver = qp_solver
         if solver not in SOLVERS:
             raise ValueError(f"MPC: solver must be one of {SOLVERS}, got {solver!r}")
@@ -339,7 +348,11 @@ class MPC:
         self._solver_cold: Any
         if qp_solver is not None:
             # a convex QP: one optimum, so no warm start of multipliers and no second start
-            self._solver_cold = build_qp_solver(f"{tag}_{qp_solver}", qp_solver, self.ocp.nlp)
+            if qp_solver == "compiled":
+                self._ipopt_cold = ca.nlpsol(f"{tag}_cold", "ipopt", self.ocp.nlp, cold)  # its fallback
+                self._solver_cold = CompiledQP(self.ocp, tol=self.tol)
+            else:
+                self._solver_cold = build_qp_solver(f"{tag}_{qp_solver}", qp_solver, self.ocp.nlp)
             self._solver_warm, self.second_guess, self.multi_start = None, False, False
         else:
             self._ipopt_cold = ca.nlpsol(f"{tag}_cold", "ipopt", self.ocp.nlp, cold)  # also the fallback
@@ -534,7 +547,7 @@ class MPC:
                 else:
                     sol = solver(**arguments(w0, lx0, lg0))
                     stats = solver.stats()
-                if self.qp_solver is not None:
+                if self.qp_solver is not None and self.qp_solver != "compiled":
                     status, iters = qp_status(stats)
                 else:
                     status, iters = str(stats["return_status"]), int(stats["iter_count"])
@@ -549,7 +562,7 @@ class MPC:
             if best is None or (cand.success and (not best.success or cand.nlp_objective < best.nlp_objective
                                                   - 1e-9 * (1.0 + abs(best.nlp_objective)))):
                 best = cand
-            if isinstance(solver, CompiledSolver) and not cand.success:
+            if isinstance(solver, CompiledSolver | CompiledQP) and not cand.success:
                 # the compiled solver did not converge, before anything else: a warm solve again from the
                 # same plan with cold multipliers (a jammed warm start, ip_warm_start_stalled), a cold one
                 # with IPOPT from the same guess

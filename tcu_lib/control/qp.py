@@ -37,7 +37,10 @@ import casadi as ca
 from .fastcall import BufferedFunction
 
 #: QP solvers of CasADi's ``conic`` interface that solve the linear MPC's QP (tests compare each with IPOPT).
-QP_SOLVERS = ("hpipm", "qpoases")
+CONIC_SOLVERS = ("hpipm", "qpoases")
+#: Every QP solver ``MPC(qp_solver=...)`` takes: CasADi's, and the compiled interior-point solver of
+#: :mod:`tcu_lib.control.linear_qp` (``"compiled"``).
+QP_SOLVERS = (*CONIC_SOLVERS, "compiled")
 
 #: QP solvers called on numpy buffers (:mod:`tcu_lib.control.fastcall`; not hpipm, see there).
 _BUFFERED = ("qpoases",)
@@ -100,9 +103,9 @@ class QPSolver:
 
 def qp_solver(name: str, solver: str, nlp: dict) -> QPSolver:
     """CasADi ``qpsol`` of ``nlp`` (quadratic objective, linear constraints) with ``solver`` of
-    :data:`QP_SOLVERS`, silent (no banner, no timings), returning (not raising) on a failed solve."""
-    if solver not in QP_SOLVERS:
-        raise ValueError(f"MPC: qp_solver must be one of {QP_SOLVERS} or None, got {solver!r}")
+    :data:`CONIC_SOLVERS`, silent (no banner, no timings), returning (not raising) on a failed solve."""
+    if solver not in CONIC_SOLVERS:
+        raise ValueError(f"qp_solver: solver must be one of CasADi's {CONIC_SOLVERS}, got {solver!r}")
     return QPSolver(name, solver, nlp)
 
 

@@ -1,0 +1,178 @@
+r"""A compiled interior-point QP solver for the linear MPC (eq. 16 with eq. 4): ``MPC(qp_solver="compiled")``.
+
+With the linear model :math:`f(x, u) = A x + B u + c` the condensed problem of :mod:`tcu_lib.control.ocp` is
+a convex QP in the 60 planned inputs and the 4 terminal slacks, whose Hessian never changes. The QP solvers
+reached through CasADi's ``conic`` interface pay a set-up of their matrices at every call (about 0.3 ms with
+qpOASES, :mod:`tcu_lib.control.qp`), more than the solve itself. This module solves the same QP with a
+primal-dual interior-point method written for its structure, in C (``csrc/linear_qp.c``, built and cached by
+:func:`tcu_lib.control.compiled.build` like the NNARX solver).
+
+Method:
+
+* **States eliminated by simulation.** Every iterate simulates :math:`\bar x_{i+1} = A \bar x_i + B \bar u_i
+  + c` from the inputs (eq. 4), so the dynamics always hold and only the two terminal rows
+  :math:`\bar x_{N_p} - x^{eq} = s^+ - s^-` (eq. 16e, softened) remain as constraints; the gradient in the
+  inputs comes from the adjoint recursion.
+* **Newton step by a Riccati recursion.** The Newton matrix in the inputs is :math:`H + \Sigma`, where
+  :math:`H = 2 w M^\top M` is the tracking term's Hessian (:math:`M = \partial \bar y / \partial \bar u`) and
+  :math:`\Sigma` the diagonal of the bound barriers. Solving with it is an unconstrained linear-quadratic
+  problem along the horizon, which a Riccati recursion does in :math:`O(N_p)` operations on 2 x 2 blocks.
+  The terminal rows enter by their 2 x 2 Schur complement :math:`\Phi (H + \Sigma)^{-1} \Phi^\top + G^{-1}`
+  (:math:`\Phi = \partial \bar x_{N_p} / \partial \bar u`, :math:`G^{-1}` from the slacks' barriers; 0 for
+  the hard terminal equality).
+* **Mehrotra's predictor-corrector** on the complementarity pairs (bounds of the inputs and the slacks),
+  one step length for primal and dual variables (fraction to the boundary 0.995). Fixed inputs (an absent
+  cooler's ``u_max = 0``) are held at their bound and left out.
+* **Stopping test**: dual residual and mean complementarity below ``tol`` times the largest entry of the
+  objective's gradient at the start (at least 1), terminal rows below ``tol`` times
+  :math:`\max(1, \|x^{eq}\|_1)`.
+
+The solver starts cold at every tick (a convex QP has one optimum; the guess's inputs are pushed into their
+box by a tenth of its width). A solve that does not converge is reported as a failure, and
+:class:`~tcu_lib.control.mpc.MPC` solves the same problem again with IPOPT, as for the NNARX's compiled
+solver. The QP has degenerate directions (inputs at their bounds, an input cost that is linear): like IPOPT,
+an interior-point method ends in the interior of the optimal face, so both return nearly the same plan
+(``tests/test_linear_qp.py`` compares them from several states).
+"""
+
+from __future__ import annotations
+
+import ctypes
+import time
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from . import compiled
+from .ocp import OCP
+
+SOURCE = Path(__file__).with_name("csrc") / "linear_qp.c"
+#: Status of the C solver -> the MPC's status string (IPOPT's names where the meaning is the same).
+STATUS = {0: "Solve_Succeeded", 1: "Maximum_Iterations_Exceeded", 2: "Invalid_Number_Detected",
+          4: "ip_factorization_failed"}
+#: Iteration limit of one solve (the closed loop of benchmarks/bench_mpc.py takes 8-16).
+MAX_ITER = 100
+
+_lib: Any = None
+
+
+def load() -> Any:
+    """The compiled library (built on first use), with the argument types of its functions."""
+    global _lib
+    if _lib is None:
+        lib = ctypes.CDLL(str(compiled.build(source=SOURCE)))
+        i, d, p = ctypes.c_int, ctypes.c_double, ctypes.c_void_p
+        lib.lqp_create.restype = p
+        lib.lqp_create.argtypes = [i, p, p, p, p, d]
+        lib.lqp_free.restype = None
+        lib.lqp_free.argtypes = [p]
+        lib.lqp_solve.restype = i
+        lib.lqp_solve.argtypes = [p, p]
+        lib.lqp_buffer_size.restype = i
+        lib.lqp_buffer_size.argtypes = [i]
+        _lib = lib
+    return _lib
+
+
+class Layout:
+    """Offsets of the one buffer ``lqp_solve`` reads and writes (the order of ``csrc/linear_qp.c``)."""
+
+    def __init__(self, Np: int):
+        sizes = [("x0", 2), ("scalars", 4), ("xeq", 2), ("ulb", 2 * Np), ("uub", 2 * Np), ("U", 2 * Np),
+                 ("sp", 2), ("sm", 2), ("lamx", 2 * Np + 4), ("nu", 2), ("y", Np + 1), ("xN", 2),
+                 ("opts", 3), ("info", 7)]
+        self.slices: dict[str, slice] = {}
+        n = 0
+        for name, size in sizes:
+            self.slices[name] = slice(n, n + size)
+            n += size
+        self.n = n
+
+
+class CompiledQP:
+    r"""The linear MPC's QP of ``ocp`` on the compiled interior-point solver, called like CasADi's ``nlpsol``
+    of ``ocp.nlp``: ``solver(x0=, p=, lbx=, ubx=[, lbg=, ubg=])`` returns a dict with ``x``, ``f``,
+    ``lam_x``, ``lam_g`` and, so that the MPC need not evaluate the plan again, ``U`` (Np x 2), ``y``
+    (:math:`\bar y_0..\bar y_{N_p}`), ``x_N``, ``stage`` and ``penalty`` (:attr:`OCP.evaluate`'s outputs);
+    :meth:`stats` gives ``return_status``, ``iter_count``, ``success`` and ``t_wall_total``.
+
+    Parameters
+    ----------
+    ocp : OCP
+        The linear model's problem in a condensed formulation (``"lifted"`` or ``"single_shooting"``).
+    tol : float
+        Tolerance of the stopping test (module notes).
+    max_iter : int
+        Iteration limit (:data:`MAX_ITER`).
+    verbose : bool
+        Print one line per iteration to stderr.
+    """
+
+    def __init__(self, ocp: OCP, tol: float = 1e-8, max_iter: int = MAX_ITER, verbose: bool = False):
+        if ocp.m.kind != "linear" or "X" in ocp.V.slices:
+            raise ValueError(f"CompiledQP: only the linear model's condensed problem (formulation 'lifted' "
+                             f"or 'single_shooting') has a compiled QP solver, got {ocp.m.kind} / "
+                             f"{ocp.formulation!r}")
+        if not (isinstance(max_iter, int) and max_iter >= 1):
+            raise ValueError(f"CompiledQP: max_iter must be an integer >= 1, got {max_iter!r}")
+        if not (isinstance(tol, float | int) and tol > 0.0):
+            raise ValueError(f"CompiledQP: tol must be a positive number, got {tol!r}")
+        self.ocp = ocp
+        model = ocp.m.model
+        A, B, c, C = (np.ascontiguousarray(v, dtype=float).ravel() for v in (model.A, model.B, model.c,
+                                                                              model.C))
+        self._lib = load()
+        self._handle = self._lib.lqp_create(ocp.Np, A.ctypes.data, B.ctypes.data, c.ctypes.data,
+                                            C.ctypes.data, float(ocp.lam))
+        if not self._handle:
+            raise MemoryError("CompiledQP: lqp_create returned NULL")
+        self.layout = Layout(ocp.Np)
+        if self._lib.lqp_buffer_size(ocp.Np) != self.layout.n:  # the C side reads the same offsets
+            raise RuntimeError(f"CompiledQP: Layout has {self.layout.n} entries, csrc/linear_qp.c reads "
+                               f"{self._lib.lqp_buffer_size(ocp.Np)}: the two disagree")
+        self._buf = np.zeros(self.layout.n)
+        self._v = {name: self._buf[sl] for name, sl in self.layout.slices.items()}  # views into the buffer
+        self._v["opts"][:] = [float(tol), float(max_iter), 1.0 if verbose else 0.0]
+        self._ptr = self._buf.ctypes.data
+        V = ocp.V
+        self._su, self._ssp, self._ssm = V.slices["U"], V.slices["sp"], V.slices["sm"]
+        self._n = V.n
+        # the buffer holds U, sp, sm and their bound multipliers in the NLP's order of w
+        if not (self._su.start == 0 and self._ssp.start == self._su.stop and self._ssm.start == self._ssp.stop
+                and self._ssm.stop == V.n == 2 * ocp.Np + 4 and ocp.G.n == 2):
+            raise RuntimeError("CompiledQP: the NLP's variables are not [U, sp, sm] with two terminal rows")
+        self._stats: dict = {}
+
+    def __del__(self):
+        handle, lib = getattr(self, "_handle", None), getattr(self, "_lib", None)
+        if handle and lib is not None:
+            lib.lqp_free(handle)
+            self._handle = None
+
+    def __call__(self, *, x0, p, lbx, ubx, lbg=0.0, ubg=0.0) -> dict:
+        t0 = time.perf_counter()
+        v, Np = self._v, self.ocp.Np
+        w0, p = np.asarray(x0, dtype=float).ravel(), np.asarray(p, dtype=float).ravel()
+        lbx, ubx = np.asarray(lbx, dtype=float).ravel(), np.asarray(ubx, dtype=float).ravel()
+        su = self._su
+        soft = bool((ubx[self._ssp] > 0.0).all())
+        v["x0"][:] = p[:2]
+        # p = [x (2), r, x_eq (2), rho, w]
+        v["scalars"][:] = (p[2], p[5], p[6], 1.0 if soft else 0.0)
+        v["xeq"][:] = p[3:5]
+        v["ulb"][:], v["uub"][:], v["U"][:] = lbx[su], ubx[su], w0[su]
+        code = self._lib.lqp_solve(self._handle, self._ptr)
+        info = v["info"]
+        w = self._buf[self.layout.slices["U"].start:self.layout.slices["sm"].stop].copy()
+        status = STATUS.get(int(code), "unknown")
+        self._stats = {"return_status": status, "success": code == 0, "iter_count": int(info[1]),
+                       "mu": float(info[2]), "dual_inf": float(info[3]), "primal_inf": float(info[4]),
+                       "t_wall_total": time.perf_counter() - t0}
+        return {"x": w, "f": float(info[0]), "lam_x": v["lamx"].copy(), "lam_g": v["nu"].copy(),
+                "U": w[:2 * Np].reshape(Np, 2), "y": v["y"].copy(), "x_N": v["xN"].copy(),
+                "stage": float(info[5]), "penalty": float(info[6])}
+
+    def stats(self) -> dict:
+        """Statistics of the last call (IPOPT's keys where they exist)."""
+        return dict(self._stats)

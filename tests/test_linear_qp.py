@@ -1,0 +1,188 @@
+"""The compiled QP solver of the linear MPC (tcu_lib.control.linear_qp) against independent routes.
+
+References: IPOPT at tol 1e-10 on the same NLP (the objective; the QP has degenerate directions, so plans are
+compared only where the optimum is unique), CasADi's derivatives of that NLP for the KKT conditions at the
+returned point, and ``OCP.evaluate`` for the outputs and costs the solver reports. The CasADi QP solvers'
+tests (``tests/test_qp.py``) run on this solver too (it is one of ``QP_SOLVERS``): the hand-built QP's plan,
+the closed-loop costs against IPOPT, the infeasible hard problem.
+"""
+
+from __future__ import annotations
+
+import casadi as ca
+import numpy as np
+import pytest
+
+from tcu_lib.control import MPC
+from tcu_lib.control.linear_qp import CompiledQP, Layout, load
+from tcu_lib.models.linear import LinearModel
+from tcu_lib.models.nnarx import NNARX
+
+LIN = LinearModel(a=0.4, b_h=0.7, b_c=-2.0, Q=np.diag([1e-3, 1e-3]), R=0.01)  # as in tests/test_mpc.py
+#: A unit without a cooler (u_cool fixed at 0) and one with the heat-loss term (an affine f).
+NO_COOLER = LinearModel(a=0.3, b_h=0.9, b_c=0.0, Q=np.diag([1e-3, 1e-3]), R=0.01)
+LOSS = LinearModel(a=0.4, b_h=0.7, b_c=-2.0, Q=np.diag([1e-3, 1e-3]), R=0.01, ell=0.02, T_loss=20.0)
+
+
+def _states(n: int, seed: int, steps: tuple[float, float] = (-12.0, 12.0)):
+    rng = np.random.default_rng(seed)
+    for _ in range(n):
+        T = rng.uniform(35.0, 70.0)
+        yield np.array([T, T + rng.uniform(-1.0, 1.0)]), T + rng.uniform(*steps)
+
+
+def _problem(mpc: MPC, x: np.ndarray, r: float, hard: bool = False, cost_weight: float = 1.0):
+    eq = mpc.equilibrium(r)
+    p = mpc.ocp.param(x, r, eq.x, mpc.rho, cost_weight)
+    lbx, ubx = mpc.ocp.bounds(hard, eq)
+    w0 = mpc.ocp.guess(x, np.tile(eq.u, (mpc.horizon, 1)), eq, hard)
+    return {"x0": w0, "p": p, "lbx": lbx, "ubx": ubx}
+
+
+@pytest.mark.parametrize(("model", "terminal"), [(LIN, "soft"), (NO_COOLER, "soft"), (LOSS, "soft"),
+                                                (LIN, "hard"), (LOSS, "hard")],
+                         ids=["paper", "no_cooler", "heat_loss", "paper-hard", "heat_loss-hard"])
+def test_objective_equals_ipopts(model, terminal):
+    """From 12 states and references the objective equals IPOPT's at tol 1e-10 to 1e-7 relative (the MPC's
+    tol 1e-8 on the duality gap relative to the objective; measured 7e-8 at most over the 400 ticks of
+    benchmarks/bench_mpc.py), and the terminal violation agrees to 1e-6 K. Soft terminal: steps of up to
+    12 K, feasible and relaxed ones; hard: steps of up to 4 K, and a hard terminal that cannot be met is
+    skipped (both fail there; a unit without a cooler can never bring its heater side back down, so it has
+    no hard case)."""
+    ipopt = MPC(model, tol=1e-10, terminal=terminal)
+    comp = MPC(model, qp_solver="compiled", terminal=terminal)
+    checked = 0
+    for x, r in _states(12, seed=3, steps=(-12.0, 12.0) if terminal == "soft" else (-4.0, 4.0)):
+        ref, sol = ipopt.solve(x, r, initial="cold"), comp.solve(x, r, initial="cold")
+        if not ref.success:
+            assert terminal == "hard" and not sol.success
+            continue
+        checked += 1
+        assert sol.success and sol.starts == ("cold",)  # no IPOPT retry
+        assert sol.nlp_objective == pytest.approx(ref.nlp_objective, rel=1e-7)
+        assert sol.terminal_violation == pytest.approx(ref.terminal_violation, abs=1e-6)
+        assert np.all(sol.u_plan >= 0.0) and np.all(sol.u_plan <= model.u_max)
+    assert checked >= 6
+
+
+@pytest.mark.parametrize("model", [LIN, NO_COOLER, LOSS], ids=["paper", "no_cooler", "heat_loss"])
+def test_kkt_conditions_by_casadi(model):
+    """The returned point and multipliers satisfy the KKT conditions of ``ocp.nlp`` as CasADi differentiates
+    it (an independent route to the gradient): stationarity :math:`\\nabla f + J^\\top \\lambda_g + \\lambda_x
+    = 0` to 1e-6 of the gradient's scale (rho = 1e4), the terminal rows to the tolerance (1e-8 K), every
+    variable inside its bounds, and complementarity: a multiplier times its variable's distance to the bound
+    it pushes toward at most 1e-8 of the objective (at least 1; the stopping test bounds their sum so;
+    interior-point multipliers are never exactly zero)."""
+    mpc = MPC(model, qp_solver="compiled")
+    nlp = mpc.ocp.nlp
+    grad = ca.Function("grad", [nlp["x"], nlp["p"]], [ca.gradient(nlp["f"], nlp["x"]),
+                                                      ca.jacobian(nlp["g"], nlp["x"]), nlp["g"]])
+    for x, r in _states(8, seed=5):
+        for cost_weight in (1.0, 0.0):  # 0: the feasibility problem of largest_feasible_step
+            args = _problem(mpc, x, r, cost_weight=cost_weight)
+            out = mpc._solver_cold(**args)
+            assert mpc._solver_cold.stats()["success"]
+            w, lam_x, lam_g = out["x"], out["lam_x"], out["lam_g"]
+            g_f, J, g = (np.array(v) for v in grad(w, args["p"]))
+            stat = g_f.ravel() + J.T @ lam_g + lam_x
+            assert np.abs(stat).max() <= 1e-6 * max(1.0, mpc.rho)
+            assert np.abs(g).max() <= 1e-8
+            lo, hi = args["lbx"], args["ubx"]
+            assert np.all(w >= lo) and np.all(w <= hi)
+            free = hi > lo  # (a fixed input's multiplier is whatever stationarity needs, checked above)
+            below, above = np.maximum(-lam_x, 0.0), np.maximum(lam_x, 0.0)  # CasADi's sign convention
+            gap = 1e-8 * max(1.0, abs(out["f"]))
+            assert np.all((below * (w - lo))[free] <= gap)
+            upper = free & np.isfinite(hi)
+            assert np.all(above[upper] * (hi - w)[upper] <= gap)
+            assert np.all(above[~np.isfinite(hi)] == 0.0)
+
+
+def test_reported_outputs_equal_ocp_evaluate():
+    """The outputs, terminal state and cost parts the solver returns (so that the MPC need not evaluate the
+    plan) equal ``OCP.evaluate`` of its plan to round-off, and ``f`` is their weighted sum."""
+    mpc = MPC(LOSS, qp_solver="compiled")
+    for x, r in _states(5, seed=7):
+        args = _problem(mpc, x, r)
+        out = mpc._solver_cold(**args)
+        y, x_N, stage, penalty = (np.array(v).ravel() for v in mpc.ocp.evaluate(out["x"], args["p"]))
+        np.testing.assert_allclose(out["y"], y, rtol=1e-13, atol=1e-11)
+        np.testing.assert_allclose(out["x_N"], x_N, rtol=1e-13, atol=1e-11)
+        assert out["stage"] == pytest.approx(float(stage[0]), rel=1e-12)
+        assert out["penalty"] == pytest.approx(float(penalty[0]), rel=1e-12, abs=1e-12)
+        assert out["f"] == pytest.approx(out["stage"] + out["penalty"], rel=1e-12)
+        np.testing.assert_array_equal(out["U"].ravel(), out["x"][:2 * mpc.horizon])
+
+
+def test_no_state_carried_between_calls():
+    """The solver's work memory is reused across calls; a problem solved after others gives the bytes a fresh
+    solver gives (the reason hpipm stays off reused buffers, tcu_lib.control.fastcall)."""
+    mpc = MPC(LIN, qp_solver="compiled")
+    problems = [_problem(mpc, x, r, hard=k % 3 == 2) for k, (x, r) in enumerate(_states(6, seed=11))]
+    for args in problems:
+        mpc._solver_cold(**args)
+    last = mpc._solver_cold(**problems[0])
+    fresh = CompiledQP(mpc.ocp, tol=mpc.tol)(**problems[0])
+    for key in ("x", "lam_x", "lam_g", "y", "x_N"):
+        assert last[key].tobytes() == fresh[key].tobytes(), key
+    assert (last["f"], last["stage"]) == (fresh["f"], fresh["stage"])
+
+
+def test_other_horizon_and_lambda():
+    """A horizon of 12 and lambda = 5: the same agreement with IPOPT (the C side takes Np and lambda from
+    the OCP)."""
+    ipopt = MPC(LIN, horizon=12, lam=5.0, tol=1e-10)
+    comp = MPC(LIN, horizon=12, lam=5.0, qp_solver="compiled")
+    for x, r in _states(6, seed=13):
+        ref, sol = ipopt.solve(x, r, initial="cold"), comp.solve(x, r, initial="cold")
+        assert ref.success and sol.success
+        assert sol.nlp_objective == pytest.approx(ref.nlp_objective, rel=1e-7)
+
+
+def test_iteration_limit_falls_back_to_ipopt():
+    """A solve stopped by the iteration limit is a failure with IPOPT's status name, and the MPC solves the
+    same problem again with IPOPT (start ``cold/ipopt``), which succeeds."""
+    mpc = MPC(LIN, qp_solver="compiled")
+    mpc._solver_cold = CompiledQP(mpc.ocp, max_iter=2)
+    x, r = np.array([45.0, 44.0]), 52.0
+    out = mpc._solver_cold(**_problem(mpc, x, r))
+    assert out["x"].shape == (mpc.ocp.V.n,)
+    assert mpc._solver_cold.stats()["return_status"] == "Maximum_Iterations_Exceeded"
+    assert not mpc._solver_cold.stats()["success"] and mpc._solver_cold.stats()["iter_count"] == 2
+    sol = mpc.solve(x, r)
+    assert sol.success and sol.starts == ("cold", "cold/ipopt") and sol.n_solves == 2
+
+
+def test_nonfinite_parameters_are_reported():
+    """A NaN in the parameters (a corrupt state that got past the MPC's own checks) stops the solve with
+    ``Invalid_Number_Detected`` at once."""
+    mpc = MPC(LIN, qp_solver="compiled")
+    args = _problem(mpc, np.array([45.0, 44.0]), 50.0)
+    args["p"] = args["p"].copy()
+    args["p"][0] = np.nan
+    mpc._solver_cold(**args)
+    st = mpc._solver_cold.stats()
+    assert st["return_status"] == "Invalid_Number_Detected" and not st["success"] and st["iter_count"] == 0
+
+
+def test_errors():
+    nn = NNARX(N=2, hidden=3, n_u=2, n_y=1, seed=0)
+    with pytest.raises(ValueError, match="qp_solver applies to the linear model"):
+        MPC(nn, horizon=4, qp_solver="compiled")
+    ms = MPC(LIN, formulation="multiple_shooting")
+    with pytest.raises(ValueError, match=r"CompiledQP: only the linear model's condensed problem .* linear / "
+                                         r"'multiple_shooting'"):
+        CompiledQP(ms.ocp)
+    ocp = MPC(LIN).ocp
+    with pytest.raises(ValueError, match=r"CompiledQP: max_iter must be an integer >= 1, got 0"):
+        CompiledQP(ocp, max_iter=0)
+    with pytest.raises(ValueError, match=r"CompiledQP: tol must be a positive number, got -1.0"):
+        CompiledQP(ocp, tol=-1.0)
+
+
+def test_layout_matches_the_c_side():
+    """The buffer's offsets in Python and in C agree for several horizons (the constructor checks the same
+    for its own)."""
+    lib = load()
+    for Np in (1, 7, 30, 61):
+        assert lib.lqp_buffer_size(Np) == Layout(Np).n
