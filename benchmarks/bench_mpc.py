@@ -23,7 +23,8 @@ Everything is measured in this process, the chosen formulation and the paper-lik
   with CasADi's own automatic derivatives instead of :mod:`tcu_lib.control.lifted`), ``lifted, primal warm
   start`` (ablation), ``multiple shooting (paper-like)``: every state a variable, CasADi's own SX derivatives,
   the paper's primal warm start only; for the linear MPC also ``QP, hpipm`` and ``QP, qpOASES``: the same
-  condensed problem handed to a QP solver (:mod:`tcu_lib.control.qp`), compared with the IPOPT row by the
+  condensed problem handed to a QP solver (:mod:`tcu_lib.control.qp`), and ``QP, compiled``: the compiled
+  interior-point QP solver of :mod:`tcu_lib.control.linear_qp`, all compared with the IPOPT row by the
   closed-loop costs (within 0.1 %: the plans differ along degenerate directions, and a 1e-4 difference moves a
   modulator pulse, so the inputs are not identical);
 * columns: per tick, the logged ``solve_time`` (the whole tick: estimation, equilibrium, solve, which is what
@@ -81,12 +82,13 @@ CONFIGS = {  # row label -> MPC keyword arguments
     "multiple shooting (paper-like)": {"formulation": "multiple_shooting", "dual_warm_start": False,
                                        "second_guess": False},
 }
-CONFIGS.update({"QP, hpipm": {"qp_solver": "hpipm"}, "QP, qpOASES": {"qp_solver": "qpoases"}})
+CONFIGS.update({"QP, hpipm": {"qp_solver": "hpipm"}, "QP, qpOASES": {"qp_solver": "qpoases"},
+                "QP, compiled": {"qp_solver": "compiled"}})
 #: Rows timed for the NN-MPC only (the linear MPC's problem is a convex QP with constant derivatives).
 NN_ONLY = ("lifted, compiled solver", "lifted, compiled, sequential starts", "lifted, single start",
            "lifted, CasADi derivatives", "lifted, primal warm start")
 #: Rows for the linear MPC only (its problem is a QP; the NNARX's is not).
-LINEAR_ONLY = ("QP, hpipm", "QP, qpOASES")
+LINEAR_ONLY = ("QP, hpipm", "QP, qpOASES", "QP, compiled")
 #: Row of the peer toolbox (benchmarks/dompc_peer.py).
 PEER = "do-mpc 5.1.2, same OCP"
 

@@ -57,8 +57,8 @@ def test_equal_configurations_are_one_experiment():
      r"solver of controller 'PI' must be one of \('',\), got 'ipopt'"),
     ({"controller": "NN-MPC", "model": "ab" * 32, "solver": "qpoases"},
      r"solver of controller 'NN-MPC' must be one of \('ipopt', 'compiled'\), got 'qpoases'"),
-    ({"controller": ex.LINEAR_ALS, "model": "ab" * 32, "solver": "compiled"},
-     r"must be one of \('ipopt', 'hpipm', 'qpoases'\), got 'compiled'"),
+    ({"controller": ex.LINEAR_ALS, "model": "ab" * 32, "solver": "osqp"},
+     r"must be one of \('ipopt', 'hpipm', 'qpoases', 'compiled'\), got 'osqp'"),
 ])
 def test_bad_configurations_are_refused(kwargs, match):
     with pytest.raises(ValueError, match=match):
@@ -85,7 +85,7 @@ def test_the_solver_is_part_of_the_experiment():
     assert cf.make_controller(nn, texts["nnarx"]).solver == "ipopt"
     assert cf.make_controller(nn.replace(solver="compiled"), texts["nnarx"]).solver == "compiled"
     assert cf.make_controller(lin, texts["linear_deployed"]).qp_solver is None
-    for qp in ("qpoases", "hpipm"):
+    for qp in ("qpoases", "hpipm", "compiled"):
         assert cf.make_controller(lin.replace(solver=qp), texts["linear_deployed"]).qp_solver == qp
 
 

@@ -8,7 +8,9 @@
 * :mod:`~tcu_lib.control.estimators`: the state of each model (Kalman filter, NNARX history);
 * :mod:`~tcu_lib.control.mpc`: the controller with its warm start and fallbacks (eqs. 17-18);
   :mod:`~tcu_lib.control.solution`: one solve's result; :mod:`~tcu_lib.control.ipopt`: solver options;
-  :mod:`~tcu_lib.control.qp`: the linear MPC's QP on a QP solver;
+  :mod:`~tcu_lib.control.qp`: the linear MPC's QP on CasADi's QP solvers;
+* compiled solvers (C, built on first use): :mod:`~tcu_lib.control.compiled` for the lifted NNARX problem,
+  :mod:`~tcu_lib.control.linear_qp` for the linear MPC's QP;
 * :mod:`~tcu_lib.control.feasibility`: the largest step the terminal equality allows.
 """
 

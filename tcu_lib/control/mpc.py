@@ -1,6 +1,6 @@
 r"""Economic MPC of the TCU (paper Section IV, eqs. 14-18) with the linear model or the NNARX.
 
-Length: about 720 lines, a third of them the documentation of the fallback policy below. The controller is
+Length: about 750 lines, a third of them the documentation of the fallback policy below. The controller is
 one state machine (warm start, last plan, fallback) and is kept in one class so that it reads in one place;
 the problem, its derivatives, the equilibrium and the estimators live in their own modules.
 
@@ -563,9 +563,9 @@ class MPC:
                                                   - 1e-9 * (1.0 + abs(best.nlp_objective)))):
                 best = cand
             if isinstance(solver, CompiledSolver | CompiledQP) and not cand.success:
-                # the compiled solver did not converge, before anything else: a warm solve again from the
+                # a compiled solver did not converge, before anything else: a warm solve again from the
                 # same plan with cold multipliers (a jammed warm start, ip_warm_start_stalled), a cold one
-                # with IPOPT from the same guess
+                # (NNARX, or the linear model's QP, which is always cold) with IPOPT from the same guess
                 retry = ((f"{label}/cold", self._solver_cold) if solver is self._solver_warm
                          else (f"{label}/ipopt", self._ipopt_cold))
                 attempts.insert(0, (*retry, w0, None, None))

@@ -4,7 +4,9 @@ With :math:`f(x, u) = A x + B u + c` the condensed problem of :mod:`tcu_lib.cont
 inputs and the terminal slacks as variables, a quadratic objective (tracking of eq. 14 plus the linear
 energy term and the l1 penalty) and linear constraints (the terminal rows). CasADi's ``qpsol`` builds the QP
 matrices from the same NLP the IPOPT path solves, so both solve one problem; ``MPC(qp_solver=...)`` picks
-one of :data:`QP_SOLVERS`:
+one of :data:`QP_SOLVERS`, CasADi's (:data:`CONIC_SOLVERS`, this module) or ``"compiled"``, the QP solver of
+:mod:`tcu_lib.control.linear_qp` (it keeps the problem's constant matrices between calls, which a CasADi
+``conic`` cannot):
 
 * ``"hpipm"``: an interior-point QP solver (dense here: the condensed problem has no stage structure left);
 * ``"qpoases"``: an active-set solver. It prints its licence banner whenever it creates a problem (when
