@@ -1,9 +1,10 @@
-"""The linear MPC's QP (eq. 16 with eq. 4) on every QP solver of CasADi's ``conic`` interface.
+"""The linear MPC's QP (eq. 16 with eq. 4) on every QP solver of CasADi's ``conic`` interface and on ours.
 
-Why the linear MPC's tick stays above 0.3 ms: this benchmark times the QP alone, with the problem's
-constant matrices built once and handed to the solver directly on numpy buffers
+Why the linear MPC's tick stayed above 0.3 ms on CasADi's QP solvers: this benchmark times the QP alone, with
+the problem's constant matrices built once and handed to the solver directly on numpy buffers
 (:class:`tcu_lib.control.fastcall.BufferedFunction`; hpipm by a plain call, as it returns wrong plans
-behind a reused buffer), which is the least any route through CasADi can cost. Problems: the 400 ticks of
+behind a reused buffer), which is the least any route through CasADi can cost; beside them the compiled
+interior-point solver of :mod:`tcu_lib.control.linear_qp`, which keeps the constant matrices between calls. Problems: the 400 ticks of
 ``bench_mpc.py``'s linear closed loop (its model, plant seed 1, reference, on ``MPC(qp_solver="qpoases")``),
 each (state, reference, equilibrium) recorded and solved again here in the loop's order, so that a solver
 that hot-starts from the previous problem does so as in the loop.
@@ -15,6 +16,8 @@ Rows, all in this process:
   buffers in and out);
 * ``MPC path, plain call``: the same ``qpsol`` called the ordinary way (numpy -> DM -> numpy, as the MPC did
   before the buffers): the price of CasADi's conversions;
+* ``compiled (linear_qp, MPC path)``: ``MPC(qp_solver="compiled")``'s solver as each tick calls it (a cold
+  start from an all-zero guess, pushed into the box);
 * ``condensed, <solver>``: the same condensed QP in the 60 inputs and 4 terminal slacks, with H and A
   evaluated once (H is constant; only the gradient and the terminal rows' bounds depend on the tick):
   qpOASES (active set), hpipm (interior point, dense; a plain call), DAQP (dual active set; H is only
@@ -183,7 +186,8 @@ def main() -> None:
     # baseline: the MPC's own qpsol of the NLP, as each tick calls it (numpy buffers); then the same qpsol
     # called the plain way, on a solver of its own (its own memory, never called yet)
     for label, qp in (("MPC path (qpsol, qpOASES)", MPC(LINEAR, qp_solver="qpoases")._solver_cold),
-                      ("MPC path, plain call", MPC(LINEAR, qp_solver="qpoases")._solver_cold.function)):
+                      ("MPC path, plain call", MPC(LINEAR, qp_solver="qpoases")._solver_cold.function),
+                      ("compiled (linear_qp, MPC path)", MPC(LINEAR, qp_solver="compiled")._solver_cold)):
         times, ok, J, iters = [], [], [], []
         with quiet_stdout():  # qpOASES' banner at the plain function's first solve
             for k, (lbx, ubx) in enumerate(bounds):

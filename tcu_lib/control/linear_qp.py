@@ -79,9 +79,9 @@ class Layout:
     """Offsets of the one buffer ``lqp_solve`` reads and writes (the order of ``csrc/linear_qp.c``)."""
 
     def __init__(self, Np: int):
-        sizes = [("x0", 2), ("scalars", 4), ("xeq", 2), ("ulb", 2 * Np), ("uub", 2 * Np), ("U", 2 * Np),
-                 ("sp", 2), ("sm", 2), ("lamx", 2 * Np + 4), ("nu", 2), ("y", Np + 1), ("xN", 2),
-                 ("opts", 3), ("info", 7)]
+        # p: the MPC's parameters as they come, [x (2), r, x_eq (2), rho, w]; the outputs U .. xN in one piece
+        sizes = [("p", 7), ("soft", 1), ("ulb", 2 * Np), ("uub", 2 * Np), ("U", 2 * Np), ("sp", 2), ("sm", 2),
+                 ("lamx", 2 * Np + 4), ("nu", 2), ("y", Np + 1), ("xN", 2), ("opts", 3), ("info", 7)]
         self.slices: dict[str, slice] = {}
         n = 0
         for name, size in sizes:
@@ -137,7 +137,13 @@ class CompiledQP:
         self._ptr = self._buf.ctypes.data
         V = ocp.V
         self._su, self._ssp, self._ssm = V.slices["U"], V.slices["sp"], V.slices["sm"]
-        self._n = V.n
+        self._nu = 2 * ocp.Np
+        # the outputs U, sp, sm, lamx, nu, y, xN: one piece of the buffer, and each one's place in it
+        sl = self.layout.slices
+        self._out = slice(sl["U"].start, sl["xN"].stop)
+        at = lambda a, b: slice(sl[a].start - self._out.start, sl[b].stop - self._out.start)  # noqa: E731
+        self._out_slices = {"w": at("U", "sm"), "lamx": at("lamx", "lamx"), "nu": at("nu", "nu"),
+                            "y": at("y", "y"), "xN": at("xN", "xN")}
         # the buffer holds U, sp, sm and their bound multipliers in the NLP's order of w
         if not (self._su.start == 0 and self._ssp.start == self._su.stop and self._ssm.start == self._ssp.stop
                 and self._ssm.stop == V.n == 2 * ocp.Np + 4 and ocp.G.n == 2):
@@ -152,26 +158,22 @@ class CompiledQP:
 
     def __call__(self, *, x0, p, lbx, ubx, lbg=0.0, ubg=0.0) -> dict:
         t0 = time.perf_counter()
-        v, Np = self._v, self.ocp.Np
-        w0, p = np.asarray(x0, dtype=float).ravel(), np.asarray(p, dtype=float).ravel()
+        v, su = self._v, self._su
         lbx, ubx = np.asarray(lbx, dtype=float).ravel(), np.asarray(ubx, dtype=float).ravel()
-        su = self._su
-        soft = bool((ubx[self._ssp] > 0.0).all())
-        v["x0"][:] = p[:2]
-        # p = [x (2), r, x_eq (2), rho, w]
-        v["scalars"][:] = (p[2], p[5], p[6], 1.0 if soft else 0.0)
-        v["xeq"][:] = p[3:5]
-        v["ulb"][:], v["uub"][:], v["U"][:] = lbx[su], ubx[su], w0[su]
+        v["p"][:] = np.asarray(p, dtype=float).ravel()
+        v["soft"][0] = 1.0 if (ubx[self._ssp] > 0.0).all() else 0.0  # else the slacks are fixed at 0
+        v["ulb"][:], v["uub"][:], v["U"][:] = lbx[su], ubx[su], np.asarray(x0, dtype=float).ravel()[su]
         code = self._lib.lqp_solve(self._handle, self._ptr)
-        info = v["info"]
-        w = self._buf[self.layout.slices["U"].start:self.layout.slices["sm"].stop].copy()
-        status = STATUS.get(int(code), "unknown")
-        self._stats = {"return_status": status, "success": code == 0, "iter_count": int(info[1]),
-                       "mu": float(info[2]), "dual_inf": float(info[3]), "primal_inf": float(info[4]),
+        info = v["info"].tolist()
+        out = self._buf[self._out].copy()  # one copy of the outputs; the arrays below are views of it
+        o = self._out_slices
+        self._stats = {"return_status": STATUS.get(int(code), "unknown"), "success": code == 0,
+                       "iter_count": int(info[1]), "mu": info[2], "dual_inf": info[3], "primal_inf": info[4],
                        "t_wall_total": time.perf_counter() - t0}
-        return {"x": w, "f": float(info[0]), "lam_x": v["lamx"].copy(), "lam_g": v["nu"].copy(),
-                "U": w[:2 * Np].reshape(Np, 2), "y": v["y"].copy(), "x_N": v["xN"].copy(),
-                "stage": float(info[5]), "penalty": float(info[6])}
+        w = out[o["w"]]
+        return {"x": w, "f": info[0], "lam_x": out[o["lamx"]], "lam_g": out[o["nu"]],
+                "U": w[:self._nu].reshape(-1, 2), "y": out[o["y"]], "x_N": out[o["xN"]], "stage": info[5],
+                "penalty": info[6]}
 
     def stats(self) -> dict:
         """Statistics of the last call (IPOPT's keys where they exist)."""

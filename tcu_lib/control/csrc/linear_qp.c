@@ -229,19 +229,19 @@ static double max_step(const double *v, const double *dv, int n, double amax) {
     return amax;
 }
 
-/* Buffer layout (tcu_lib.control.linear_qp.Layout): x0 (2), scalars (r, rho, wc, soft), xeq (2), ulb, uub,
- * U (2 Np each; U in: the guess, out: the solution), sp, sm (2 each, out), lamx (2 Np + 4, out), nu (2, out),
- * y (Np + 1, out), xN (2, out), opts (tol, max_iter, verbose), info (objective, iterations, mu, dual_inf,
- * primal_inf, stage, penalty; out) */
-int lqp_buffer_size(int Np) { return 2 + 4 + 2 + 6 * Np + 4 + 2 * Np + 4 + 2 + Np + 1 + 2 + 3 + 7; }
+/* Buffer layout (tcu_lib.control.linear_qp.Layout): p = (x0 (2), r, xeq (2), rho, wc) as the MPC's
+ * parameters, soft (1), ulb, uub, U (2 Np each; U in: the guess, out: the solution), sp, sm (2 each, out),
+ * lamx (2 Np + 4, out), nu (2, out), y (Np + 1, out), xN (2, out), opts (tol, max_iter, verbose), info
+ * (objective, iterations, mu, dual_inf, primal_inf, stage, penalty; out) */
+int lqp_buffer_size(int Np) { return 7 + 1 + 6 * Np + 4 + 2 * Np + 4 + 2 + Np + 1 + 2 + 3 + 7; }
 
 /* Status: 0 solved, 1 iteration limit, 2 a non-finite number, 4 a factorisation failed */
 int lqp_solve(void *prob, double *b) {
     QP *q = (QP *)prob;
     int Np = q->Np, n = 2 * Np;
-    const double *x0 = b, *xeq = b + 6;
-    double r = b[2], rho = b[3], wc = b[4];
-    int soft = b[5] != 0.0;
+    const double *x0 = b, *xeq = b + 3;
+    double r = b[2], rho = b[5], wc = b[6];
+    int soft = b[7] != 0.0;
     const double *ulb = b + 8, *uub = ulb + n;
     double *U = b + 8 + 2 * n, *sp = U + n, *sm = sp + 2, *lamx = sm + 2, *nuo = lamx + n + 4;
     double *yo = nuo + 2, *xNo = yo + Np + 1, *opts = xNo + 2, *info = opts + 3;
@@ -410,20 +410,22 @@ int lqp_solve(void *prob, double *b) {
             dnu[0] = (T[3] * e0 - T[1] * e1) / det;
             dnu[1] = (T[0] * e1 - T[2] * e0) / det;
             for (int k = 0; k < n; k++) du[k] = q->du0[k] + dnu[0] * q->dphi0[k] + dnu[1] * q->dphi1[k];
-            /* one step of iterative refinement on the terminal rows: their residual e with the terminal
-             * state's actual response to du (du0 and the unit responses combined lose digits when the
-             * multipliers' step is large), and the correction (S + G^-1) dnu' = e, which leaves the other
-             * Newton equations as they are */
-            double ex[2];
-            response(q, du, ex);
-            for (int j = 0; j < 2; j++) {
-                double ds = soft ? (-rsp[j] + dnu[j]) / sigp[j] - (-rsm[j] - dnu[j]) / sigm[j] : 0.0;
-                ex[j] += rc[j] - ds; /* dsp - dsm of the slacks' steps below */
+            /* the step taken (the corrector's): one step of iterative refinement on the terminal rows, their
+             * residual e with the terminal state's actual response to du (du0 and the unit responses
+             * combined lose digits when the multipliers' step is large), and the correction
+             * (S + G^-1) dnu' = e, which leaves the other Newton equations as they are */
+            if (corr) {
+                double ex[2];
+                response(q, du, ex);
+                for (int j = 0; j < 2; j++) {
+                    double ds = soft ? (-rsp[j] + dnu[j]) / sigp[j] - (-rsm[j] - dnu[j]) / sigm[j] : 0.0;
+                    ex[j] += rc[j] - ds; /* dsp - dsm of the slacks' steps below */
+                }
+                double c0 = (T[3] * ex[0] - T[1] * ex[1]) / det, c1 = (T[0] * ex[1] - T[2] * ex[0]) / det;
+                dnu[0] += c0;
+                dnu[1] += c1;
+                for (int k = 0; k < n; k++) du[k] += c0 * q->dphi0[k] + c1 * q->dphi1[k];
             }
-            double c0 = (T[3] * ex[0] - T[1] * ex[1]) / det, c1 = (T[0] * ex[1] - T[2] * ex[0]) / det;
-            dnu[0] += c0;
-            dnu[1] += c1;
-            for (int k = 0; k < n; k++) du[k] += c0 * q->dphi0[k] + c1 * q->dphi1[k];
             double amax = 1.0;
             for (int k = 0; k < n; k++) {
                 if (q->fixed[k]) {
