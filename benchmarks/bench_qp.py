@@ -4,10 +4,10 @@ Why the linear MPC's tick stayed above 0.3 ms on CasADi's QP solvers: this bench
 the problem's constant matrices built once and handed to the solver directly on numpy buffers
 (:class:`tcu_lib.control.fastcall.BufferedFunction`; hpipm by a plain call, as it returns wrong plans
 behind a reused buffer), which is the least any route through CasADi can cost; beside them the compiled
-interior-point solver of :mod:`tcu_lib.control.linear_qp`, which keeps the constant matrices between calls. Problems: the 400 ticks of
-``bench_mpc.py``'s linear closed loop (its model, plant seed 1, reference, on ``MPC(qp_solver="qpoases")``),
-each (state, reference, equilibrium) recorded and solved again here in the loop's order, so that a solver
-that hot-starts from the previous problem does so as in the loop.
+interior-point solver of :mod:`tcu_lib.control.linear_qp`, which keeps the constant matrices between calls.
+Problems: the 400 ticks of ``bench_mpc.py``'s linear closed loop (its model, plant seed 1, reference, on
+``MPC(qp_solver="qpoases")``), each (state, reference, equilibrium) recorded and solved again here in the
+loop's order, so that a solver that hot-starts from the previous problem does so as in the loop.
 
 Rows, all in this process:
 
