@@ -12,6 +12,8 @@ from __future__ import annotations
 import casadi as ca
 import numpy as np
 import pytest
+from hypothesis import assume, given, settings
+from hypothesis import strategies as st
 
 from tcu_lib.control import MPC
 from tcu_lib.control.linear_qp import CompiledQP, Layout, load
@@ -186,3 +188,38 @@ def test_layout_matches_the_c_side():
     lib = load()
     for Np in (1, 7, 30, 61):
         assert lib.lqp_buffer_size(Np) == Layout(Np).n
+
+
+_MODELS = {"paper": LIN, "no_cooler": NO_COOLER, "heat_loss": LOSS}
+_MPCS: dict = {}
+
+
+@settings(max_examples=40, deadline=None)
+@given(model=st.sampled_from(sorted(_MODELS)), horizon=st.sampled_from([1, 2, 5, 12, 30, 45]),
+       lam=st.sampled_from([0.0, 5.0, 50.0]), T=st.floats(20.0, 90.0), dx=st.floats(-5.0, 5.0),
+       r=st.floats(20.0, 90.0), rho=st.sampled_from([1.0, 100.0, 1e4]),
+       cost_weight=st.sampled_from([0.0, 1.0]), terminal=st.sampled_from(["soft", "hard"]))
+def test_random_problems_match_ipopt(model, horizon, lam, T, dx, r, rho, cost_weight, terminal):
+    """Wherever IPOPT (tol 1e-10) solves a random problem, the MPC on the compiled QP solves it too, with
+    IPOPT's objective to 1e-6 relative (near 0: 1e-8 rho absolute): by the compiled solver itself, or, where that
+    fails (by hand, 1 of 600 such problems: a hard terminal, horizon 45, short steps up to the iteration
+    limit), by its IPOPT retry."""
+    key = (model, horizon, lam)
+    if key not in _MPCS:  # built once per model, horizon and lambda (a build takes ~0.05 s)
+        _MPCS[key] = (MPC(_MODELS[model], horizon=horizon, lam=lam, qp_solver="compiled"),
+                      MPC(_MODELS[model], horizon=horizon, lam=lam, tol=1e-10))
+    comp, ipopt = _MPCS[key]
+    # a hard terminal on an unreachable reference: the target's input sits on its bound (u_eq = 1), so the
+    # feasible set has no interior; interior-point methods stall there, and IPOPT's own answers from two
+    # starts differ (by hand: 40.56 and 39.87 from the same problem): no reference to compare with
+    assume(terminal == "soft" or comp.equilibrium(r).reachable)
+    x = np.array([T + dx, T])
+    kw = {"initial": "cold", "rho": rho, "cost_weight": cost_weight, "terminal": terminal}
+    ref, sol = ipopt.solve(x, r, **kw), comp.solve(x, r, **kw)
+    if ref.success:
+        assert sol.success and sol.starts[0] == "cold"
+        # abs, where f is ~0: the stopping test bounds the duality gap by tol * max(1, |f|) = 1e-8 and the
+        # dual residual by tol times the gradient's scale (at least rho), so a slack of a few 1e-9 K may be
+        # left, which costs rho times that (measured: 1.8e-7 with rho = 1, 1.9e-5 with rho = 1e4, both the
+        # feasibility problem of horizon 45 and IPOPT's 4e-9)
+        assert sol.nlp_objective == pytest.approx(ref.nlp_objective, rel=1e-6, abs=max(1e-6, 1e-8 * rho))
