@@ -201,9 +201,9 @@ _MPCS: dict = {}
        cost_weight=st.sampled_from([0.0, 1.0]), terminal=st.sampled_from(["soft", "hard"]))
 def test_random_problems_match_ipopt(model, horizon, lam, T, dx, r, rho, cost_weight, terminal):
     """Wherever IPOPT (tol 1e-10) solves a random problem, the MPC on the compiled QP solves it too, with
-    IPOPT's objective to 1e-6 relative (near 0: 1e-8 rho absolute): by the compiled solver itself, or, where that
-    fails (by hand, 1 of 600 such problems: a hard terminal, horizon 45, short steps up to the iteration
-    limit), by its IPOPT retry."""
+    IPOPT's objective to 1e-6 relative (near 0: 1e-8 rho absolute): by the compiled solver itself, or, where
+    that fails (by hand, 1 of 600 such problems: a hard terminal, horizon 45, short steps up to the iteration
+    limit), by its IPOPT retry. A hard terminal on an unreachable reference is left out (below)."""
     key = (model, horizon, lam)
     if key not in _MPCS:  # built once per model, horizon and lambda (a build takes ~0.05 s)
         _MPCS[key] = (MPC(_MODELS[model], horizon=horizon, lam=lam, qp_solver="compiled"),
