@@ -67,28 +67,40 @@ def test_objective_equals_ipopts(model, terminal):
     assert checked >= 6
 
 
-@pytest.mark.parametrize("model", [LIN, NO_COOLER, LOSS], ids=["paper", "no_cooler", "heat_loss"])
-def test_kkt_conditions_by_casadi(model):
-    """The returned point and multipliers satisfy the KKT conditions of ``ocp.nlp`` as CasADi differentiates
-    it (an independent route to the gradient): stationarity :math:`\\nabla f + J^\\top \\lambda_g + \\lambda_x
-    = 0` to 1e-6 of the gradient's scale (rho = 1e4), the terminal rows to the tolerance (1e-8 K), every
-    variable inside its bounds, and complementarity: a multiplier times its variable's distance to the bound
-    it pushes toward at most 1e-8 of the objective (at least 1; the stopping test bounds their sum so;
-    interior-point multipliers are never exactly zero)."""
+@pytest.mark.parametrize(("model", "terminal"), [(LIN, "soft"), (NO_COOLER, "soft"), (LOSS, "soft"),
+                                                (LIN, "hard"), (LOSS, "hard")],
+                         ids=["paper", "no_cooler", "heat_loss", "paper-hard", "heat_loss-hard"])
+def test_kkt_conditions_by_casadi(model, terminal):
+    r"""The returned point and multipliers satisfy the KKT conditions of ``ocp.nlp`` as CasADi differentiates
+    it (an independent route to the gradient): stationarity :math:`\nabla f + J^\top \lambda_g + \lambda_x
+    = 0` to 1e-8 of the gradient's scale (the stopping test's tol 1e-8; the scale here is the largest of rho
+    (soft), lambda and the largest tracking derivative at the solution), the terminal rows to the stopping
+    test's 1e-8 max(1, |x_eq|_1) K, every variable inside its bounds, and complementarity: a multiplier times
+    its variable's distance to the bound it pushes toward at most 1e-8 of the objective (at least 1; the
+    stopping test bounds their sum so; interior-point multipliers are never exactly zero). Hard terminal:
+    steps of up to 3 K to reachable references, where the slacks are fixed and their multipliers are
+    nu - rho and -nu - rho."""
     mpc = MPC(model, qp_solver="compiled")
     nlp = mpc.ocp.nlp
     grad = ca.Function("grad", [nlp["x"], nlp["p"]], [ca.gradient(nlp["f"], nlp["x"]),
                                                       ca.jacobian(nlp["g"], nlp["x"]), nlp["g"]])
-    for x, r in _states(8, seed=5):
+    hard = terminal == "hard"
+    checked = 0
+    for x, r in _states(8, seed=5, steps=(-3.0, 3.0) if hard else (-12.0, 12.0)):
+        if hard and not mpc.equilibrium(r).reachable:
+            continue  # the heat-loss unit cannot hold T >= ~58 degC: no hard target (IPOPT: infeasible)
+        checked += 1
         for cost_weight in (1.0, 0.0):  # 0: the feasibility problem of largest_feasible_step
-            args = _problem(mpc, x, r, cost_weight=cost_weight)
+            args = _problem(mpc, x, r, hard=hard, cost_weight=cost_weight)
             out = mpc._solver_cold(**args)
             assert mpc._solver_cold.stats()["success"]
             w, lam_x, lam_g = out["x"], out["lam_x"], out["lam_g"]
             g_f, J, g = (np.array(v) for v in grad(w, args["p"]))
             stat = g_f.ravel() + J.T @ lam_g + lam_x
-            assert np.abs(stat).max() <= 1e-6 * max(1.0, mpc.rho)
-            assert np.abs(g).max() <= 1e-8
+            scale = max(1.0, 0.0 if hard else mpc.rho, cost_weight * mpc.lam,
+                        2.0 * cost_weight * float(np.abs(out["y"][:-1] - r).max()))
+            assert np.abs(stat).max() <= 1e-8 * scale
+            assert np.abs(g).max() <= 1e-8 * max(1.0, float(np.abs(mpc.equilibrium(r).x).sum()))
             lo, hi = args["lbx"], args["ubx"]
             assert np.all(w >= lo) and np.all(w <= hi)
             free = hi > lo  # (a fixed input's multiplier is whatever stationarity needs, checked above)
@@ -98,21 +110,23 @@ def test_kkt_conditions_by_casadi(model):
             upper = free & np.isfinite(hi)
             assert np.all(above[upper] * (hi - w)[upper] <= gap)
             assert np.all(above[~np.isfinite(hi)] == 0.0)
+    assert checked >= 4  # (measured: residuals of at most 8e-10 of the scale)
 
 
 def test_reported_outputs_equal_ocp_evaluate():
     """The outputs, terminal state and cost parts the solver returns (so that the MPC need not evaluate the
-    plan) equal ``OCP.evaluate`` of its plan to round-off, and ``f`` is their weighted sum."""
+    plan) equal ``OCP.evaluate`` of its plan to round-off, and ``f`` is their weighted sum (stage-cost weight
+    0.5 here, so that a missing weight shows)."""
     mpc = MPC(LOSS, qp_solver="compiled")
     for x, r in _states(5, seed=7):
-        args = _problem(mpc, x, r)
+        args = _problem(mpc, x, r, cost_weight=0.5)
         out = mpc._solver_cold(**args)
         y, x_N, stage, penalty = (np.array(v).ravel() for v in mpc.ocp.evaluate(out["x"], args["p"]))
         np.testing.assert_allclose(out["y"], y, rtol=1e-13, atol=1e-11)
         np.testing.assert_allclose(out["x_N"], x_N, rtol=1e-13, atol=1e-11)
         assert out["stage"] == pytest.approx(float(stage[0]), rel=1e-12)
         assert out["penalty"] == pytest.approx(float(penalty[0]), rel=1e-12, abs=1e-12)
-        assert out["f"] == pytest.approx(out["stage"] + out["penalty"], rel=1e-12)
+        assert out["f"] == pytest.approx(0.5 * out["stage"] + out["penalty"], rel=1e-12)
         np.testing.assert_array_equal(out["U"].ravel(), out["x"][:2 * mpc.horizon])
 
 
@@ -137,7 +151,7 @@ def test_other_horizon_and_lambda():
     comp = MPC(LIN, horizon=12, lam=5.0, qp_solver="compiled")
     for x, r in _states(6, seed=13):
         ref, sol = ipopt.solve(x, r, initial="cold"), comp.solve(x, r, initial="cold")
-        assert ref.success and sol.success
+        assert ref.success and sol.success and sol.starts == ("cold",)
         assert sol.nlp_objective == pytest.approx(ref.nlp_objective, rel=1e-7)
 
 
@@ -180,14 +194,45 @@ def test_errors():
         CompiledQP(ocp, max_iter=0)
     with pytest.raises(ValueError, match=r"CompiledQP: tol must be a positive number, got -1.0"):
         CompiledQP(ocp, tol=-1.0)
+    with pytest.raises(ValueError, match=r"CompiledQP: tol must be a positive number, got True"):
+        CompiledQP(ocp, tol=True)
+    assert CompiledQP(ocp, max_iter=np.int64(5)).opts[1] == 5.0  # a numpy integer is an integer
+
+
+def test_bad_bounds_are_refused():
+    """Bounds the C side cannot solve with raise (instead of being ignored): slacks neither [0, inf) nor
+    [0, 0], infinite or crossed input bounds, terminal rows that are not equalities."""
+    mpc = MPC(LIN, qp_solver="compiled")
+    qp = mpc._solver_cold
+    args = _problem(mpc, np.array([45.0, 44.0]), 50.0)
+    n = 2 * mpc.horizon
+    bad = dict(args, ubx=args["ubx"].copy())
+    bad["ubx"][n] = 5.0  # a finite upper bound on a slack
+    msg = (r"slacks' bounds must be \[0, inf\) \(soft terminal\) or \[0, 0\] \(hard\), got lbx "
+           r"\[0.0, 0.0, 0.0, 0.0\], ubx \[5.0, inf, inf, inf\]")
+    with pytest.raises(ValueError, match=msg):
+        qp(**bad)
+    bad = dict(args, lbx=args["lbx"].copy())
+    bad["lbx"][3] = -np.inf
+    with pytest.raises(ValueError, match=r"input bounds must be finite with lbx <= ubx"):
+        qp(**bad)
+    bad = dict(args, lbx=args["lbx"].copy())
+    bad["lbx"][3] = 2.0  # above its upper bound 1
+    with pytest.raises(ValueError, match=r"input bounds must be finite with lbx <= ubx"):
+        qp(**bad)
+    with pytest.raises(ValueError, match=r"terminal rows are equalities \(lbg = ubg = 0\), got lbg -1.0"):
+        qp(**args, lbg=-1.0)
 
 
 def test_layout_matches_the_c_side():
-    """The buffer's offsets in Python and in C agree for several horizons (the constructor checks the same
-    for its own)."""
+    """The buffer's offsets, field by field, and its length in Python and in C agree for several horizons
+    (the constructor checks the same for its own); ``lqp_solve`` takes its pointers from the same C
+    function."""
     lib = load()
     for Np in (1, 7, 30, 61):
-        assert lib.lqp_buffer_size(Np) == Layout(Np).n
+        layout = Layout(Np)
+        assert layout.offsets() == Layout.c_offsets(Np)
+        assert len(layout.offsets()) == len(layout.slices) + 1 and lib.lqp_buffer_size(Np) == layout.n
 
 
 _MODELS = {"paper": LIN, "no_cooler": NO_COOLER, "heat_loss": LOSS}
@@ -223,3 +268,35 @@ def test_random_problems_match_ipopt(model, horizon, lam, T, dx, r, rho, cost_we
         # left, which costs rho times that (measured: 1.8e-7 with rho = 1, 1.9e-5 with rho = 1e4, both the
         # feasibility problem of horizon 45 and IPOPT's 4e-9)
         assert sol.nlp_objective == pytest.approx(ref.nlp_objective, rel=1e-6, abs=max(1e-6, 1e-8 * rho))
+
+
+def test_compiled_solver_alone_rarely_needs_ipopt():
+    """The IPOPT retry must stay the exception: over 150 seeded random problems of the kinds above that IPOPT
+    solves (hard terminals on unreachable references left out), the compiled solver alone succeeds on all but
+    at most 2 (measured by hand: 1 failure in 600), with IPOPT's objective as in the test above."""
+    rng = np.random.default_rng(2026)
+    failures, solved = 0, 0
+    for _ in range(150):
+        model = sorted(_MODELS)[rng.integers(3)]
+        horizon, lam = int(rng.choice([1, 2, 5, 12, 30, 45])), float(rng.choice([0.0, 5.0, 50.0]))
+        key = (model, horizon, lam)
+        if key not in _MPCS:
+            _MPCS[key] = (MPC(_MODELS[model], horizon=horizon, lam=lam, qp_solver="compiled"),
+                          MPC(_MODELS[model], horizon=horizon, lam=lam, tol=1e-10))
+        comp, ipopt = _MPCS[key]
+        T, r = rng.uniform(20.0, 90.0), rng.uniform(20.0, 90.0)
+        x = np.array([T + rng.uniform(-5.0, 5.0), T])
+        rho, cost_weight = float(rng.choice([1.0, 100.0, 1e4])), float(rng.choice([0.0, 1.0]))
+        terminal = "hard" if rng.random() < 0.5 else "soft"
+        if terminal == "hard" and not comp.equilibrium(r).reachable:
+            continue
+        kw = {"initial": "cold", "rho": rho, "cost_weight": cost_weight, "terminal": terminal}
+        ref = ipopt.solve(x, r, **kw)
+        if not ref.success:
+            continue
+        sol = comp.solve(x, r, **kw)
+        solved += 1
+        failures += sol.starts != ("cold",)
+        assert sol.success
+        assert sol.nlp_objective == pytest.approx(ref.nlp_objective, rel=1e-6, abs=max(1e-6, 1e-8 * rho))
+    assert solved >= 80 and failures <= 2

@@ -38,6 +38,7 @@ def test_qp_solver_reaches_ipopts_optimum(solver):
     for x, r in _states(20):
         ref, sol = ipopt.solve(x, r, initial="cold"), qp.solve(x, r, initial="cold")
         assert ref.success and sol.success and sol.status == "Solve_Succeeded"
+        assert sol.starts == ("cold",)  # solved by the QP solver itself (the compiled one has an IPOPT retry)
         assert sol.nlp_objective == pytest.approx(ref.nlp_objective, rel=1e-7)
         assert sol.terminal_relaxed == ref.terminal_relaxed
         assert sol.terminal_violation == pytest.approx(ref.terminal_violation, abs=1e-6)
@@ -55,7 +56,7 @@ def test_qp_plan_equals_the_hand_built_qp(solver):
                        {"highs": {"output_flag": False}, "error_on_fail": True})(
             h=H, g=g, a=T, lba=b, uba=b, lbx=0.0, ubx=1.0)
         sol = MPC(LIN, qp_solver=solver, terminal="hard").solve(x0, r)
-        assert sol.success
+        assert sol.success and sol.starts == ("cold",)
         assert sol.objective == pytest.approx(float(ref["cost"]) + c0, rel=1e-6)
         np.testing.assert_allclose(sol.u_plan.ravel(), np.array(ref["x"]).ravel(), atol=1e-6)
 
@@ -74,6 +75,8 @@ def test_closed_loop_costs_match_ipopt():
                               delay=1)
         late = log[log.t >= 600.0]
         assert (log.success[log.t % 6 == 0] == 1.0).all()
+        if solver is not None:  # one solve per tick on a QP solver: no IPOPT retry of the compiled one
+            assert (log.n_solves[log.t % 6 == 0] == 1.0).all()
         costs[solver] = (((late.T_feed - late.r) ** 2).mean(), (50.0 * (late.u_heat + late.u_cool)).mean())
     for solver in QP_SOLVERS:
         np.testing.assert_allclose(costs[solver], costs[None], rtol=1e-3)

@@ -11,7 +11,8 @@ IPOPT_QUIET: dict = {"ipopt.print_level": 0, "print_time": False, "ipopt.sb": "y
 #: IPOPT return statuses accepted as a solution.
 SUCCESS_STATUSES = ("Solve_Succeeded", "Solved_To_Acceptable_Level")
 #: Numeric codes of the statuses, logged as ``info["status_code"]``: IPOPT's ApplicationReturnStatus values,
-#: and codes >= 100 for the MPC's own checks and the failures of :mod:`tcu_lib.control.compiled`.
+#: and codes >= 100 for the MPC's own checks and the failures of the compiled solvers
+#: (:mod:`tcu_lib.control.compiled`, :mod:`tcu_lib.control.linear_qp`).
 STATUS_CODES = {
     "Solve_Succeeded": 0, "Solved_To_Acceptable_Level": 1, "Infeasible_Problem_Detected": 2,
     "Search_Direction_Becomes_Too_Small": 3, "Diverging_Iterates": 4, "User_Requested_Stop": 5,

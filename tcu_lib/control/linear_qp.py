@@ -23,9 +23,12 @@ Method:
 * **Mehrotra's predictor-corrector** on the complementarity pairs (bounds of the inputs and the slacks),
   one step length for primal and dual variables (fraction to the boundary 0.995). Fixed inputs (an absent
   cooler's ``u_max = 0``) are held at their bound and left out.
-* **Stopping test**: dual residual and mean complementarity below ``tol`` times the largest entry of the
-  objective's gradient at the start (at least 1), terminal rows below ``tol`` times
-  :math:`\max(1, \|x^{eq}\|_1)`.
+* **Stopping test**: the dual residual below ``tol`` times a scale of the objective's gradient at the start
+  (the largest of 1, :math:`w \lambda`, :math:`\rho` when the terminal is soft, and
+  :math:`2 w |\bar y_i - r|`), the terminal rows below ``tol`` times :math:`\max(1, \|x^{eq}\|_1)`, and
+  the duality gap (the sum of the complementarity products) below ``tol`` times :math:`\max(1, |f|)`.
+  Near :math:`f = 0` (the feasibility problem with a reachable target) the objective is therefore accurate
+  to about ``tol`` times :math:`\rho` only: a slack of a few 1e-9 K may remain.
 
 The solver starts cold at every tick (a convex QP has one optimum; the guess's inputs are pushed into their
 box by a tenth of its width). A solve that does not converge is reported as a failure, and
@@ -71,12 +74,15 @@ def load() -> Any:
         lib.lqp_solve.argtypes = [p, p]
         lib.lqp_buffer_size.restype = i
         lib.lqp_buffer_size.argtypes = [i]
+        lib.lqp_offsets.restype = i
+        lib.lqp_offsets.argtypes = [i, p]
         _lib = lib
     return _lib
 
 
 class Layout:
-    """Offsets of the one buffer ``lqp_solve`` reads and writes (the order of ``csrc/linear_qp.c``)."""
+    """Offsets of the one buffer ``lqp_solve`` reads and writes (the order of ``csrc/linear_qp.c``;
+    :meth:`c_offsets` gives the C side's, which :class:`CompiledQP` compares with these)."""
 
     def __init__(self, Np: int):
         # p: the MPC's parameters as they come, [x (2), r, x_eq (2), rho, w]; the outputs U .. xN in one piece
@@ -88,6 +94,17 @@ class Layout:
             self.slices[name] = slice(n, n + size)
             n += size
         self.n = n
+
+    def offsets(self) -> list[int]:
+        """The start of each field in order, then the buffer's length."""
+        return [sl.start for sl in self.slices.values()] + [self.n]
+
+    @staticmethod
+    def c_offsets(Np: int) -> list[int]:
+        """The same list as the compiled solver computes it (``lqp_offsets``)."""
+        out = np.zeros(32, dtype=np.intc)
+        count = load().lqp_offsets(Np, out.ctypes.data)
+        return out[:count].tolist()
 
 
 class CompiledQP:
@@ -104,7 +121,7 @@ class CompiledQP:
     tol : float
         Tolerance of the stopping test (module notes).
     max_iter : int
-        Iteration limit (:data:`MAX_ITER`).
+        Iteration limit (:data:`MAX_ITER`; the MPC's ``max_iter`` is IPOPT's and does not apply here).
     verbose : bool
         Print one line per iteration to stderr.
     """
@@ -114,9 +131,9 @@ class CompiledQP:
             raise ValueError(f"CompiledQP: only the linear model's condensed problem (formulation 'lifted' "
                              f"or 'single_shooting') has a compiled QP solver, got {ocp.m.kind} / "
                              f"{ocp.formulation!r}")
-        if not (isinstance(max_iter, int) and max_iter >= 1):
+        if not (isinstance(max_iter, int | np.integer) and not isinstance(max_iter, bool) and max_iter >= 1):
             raise ValueError(f"CompiledQP: max_iter must be an integer >= 1, got {max_iter!r}")
-        if not (isinstance(tol, float | int) and tol > 0.0):
+        if not (isinstance(tol, float | int) and not isinstance(tol, bool) and 0.0 < tol < np.inf):
             raise ValueError(f"CompiledQP: tol must be a positive number, got {tol!r}")
         self.ocp = ocp
         model = ocp.m.model
@@ -128,12 +145,13 @@ class CompiledQP:
         if not self._handle:
             raise MemoryError("CompiledQP: lqp_create returned NULL")
         self.layout = Layout(ocp.Np)
-        if self._lib.lqp_buffer_size(ocp.Np) != self.layout.n:  # the C side reads the same offsets
-            raise RuntimeError(f"CompiledQP: Layout has {self.layout.n} entries, csrc/linear_qp.c reads "
-                               f"{self._lib.lqp_buffer_size(ocp.Np)}: the two disagree")
+        if self.layout.offsets() != Layout.c_offsets(ocp.Np):  # the C side reads the same offsets
+            raise RuntimeError(f"CompiledQP: Layout's offsets {self.layout.offsets()} are not those of "
+                               f"csrc/linear_qp.c, {Layout.c_offsets(ocp.Np)}")
         self._buf = np.zeros(self.layout.n)
         self._v = {name: self._buf[sl] for name, sl in self.layout.slices.items()}  # views into the buffer
-        self._v["opts"][:] = [float(tol), float(max_iter), 1.0 if verbose else 0.0]
+        self._v["opts"][:] = [float(tol), float(int(max_iter)), 1.0 if verbose else 0.0]
+        self.opts = self._v["opts"]  # (tol, max_iter, verbose) as the C side reads them
         self._ptr = self._buf.ctypes.data
         V = ocp.V
         self._su, self._ssp, self._ssm = V.slices["U"], V.slices["sp"], V.slices["sm"]
@@ -160,9 +178,22 @@ class CompiledQP:
         t0 = time.perf_counter()
         v, su = self._v, self._su
         lbx, ubx = np.asarray(lbx, dtype=float).ravel(), np.asarray(ubx, dtype=float).ravel()
+        # what the C side can solve: finite input bounds, slacks >= 0 either free above (soft) or fixed at 0
+        # (hard), equality terminal rows (OCP.bounds gives these; anything else is an error, not ignored)
+        s_lo, s_hi = lbx[self._nu:].tolist(), ubx[self._nu:].tolist()
+        soft = s_hi == [np.inf] * 4
+        if s_lo != [0.0] * 4 or not (soft or s_hi == [0.0] * 4):
+            raise ValueError(f"CompiledQP: the slacks' bounds must be [0, inf) (soft terminal) or [0, 0] "
+                             f"(hard), got lbx {s_lo}, ubx {s_hi}")
+        lo, hi = lbx[su], ubx[su]
+        if not (np.isfinite(lo).all() and np.isfinite(hi).all() and (lo <= hi).all()):
+            raise ValueError("CompiledQP: the input bounds must be finite with lbx <= ubx")
+        if np.any(np.asarray(lbg) != 0.0) or np.any(np.asarray(ubg) != 0.0):
+            raise ValueError(f"CompiledQP: the terminal rows are equalities (lbg = ubg = 0), got lbg "
+                             f"{lbg!r}, ubg {ubg!r}")
         v["p"][:] = np.asarray(p, dtype=float).ravel()
-        v["soft"][0] = 1.0 if (ubx[self._ssp] > 0.0).all() else 0.0  # else the slacks are fixed at 0
-        v["ulb"][:], v["uub"][:], v["U"][:] = lbx[su], ubx[su], np.asarray(x0, dtype=float).ravel()[su]
+        v["soft"][0] = 1.0 if soft else 0.0
+        v["ulb"][:], v["uub"][:], v["U"][:] = lo, hi, np.asarray(x0, dtype=float).ravel()[su]
         code = self._lib.lqp_solve(self._handle, self._ptr)
         info = v["info"].tolist()
         out = self._buf[self._out].copy()  # one copy of the outputs; the arrays below are views of it

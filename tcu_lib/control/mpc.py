@@ -203,7 +203,8 @@ class MPC:
         Linear model only: solve eq. (16), a convex QP, with this QP solver instead of IPOPT (one solve per
         tick, no second guess): CasADi's hpipm or qpOASES (:mod:`tcu_lib.control.qp`), or the compiled
         interior-point QP solver of :mod:`tcu_lib.control.linear_qp` (a condensed formulation only; needs
-        a C compiler; a solve that fails is repeated with IPOPT from the same guess, before any fallback).
+        a C compiler; its own iteration limit :data:`~tcu_lib.control.linear_qp.MAX_ITER` and the MPC's
+        ``tol``; a solve that fails is repeated with IPOPT from the same guess, before any fallback).
         None (default): IPOPT.
     ipopt_options : dict, optional
         Extra IPOPT options (names without the ``ipopt.`` prefix) for every solve.

@@ -135,9 +135,9 @@ class ExperimentConfig:
         or (10, end of the profile) for random steps.
     solver : str, optional
         The MPC's solver (:data:`CONTROLLER_SOLVERS`): ``"ipopt"`` or ``"compiled"`` for the NN-MPC,
-        ``"ipopt"``, ``"qpoases"`` or ``"hpipm"`` for a linear MPC; None: ``"ipopt"`` (the study's default),
-        ``""`` for the PI. Part of the key: solvers that stop at different points of a nonconvex problem give
-        different closed loops.
+        ``"ipopt"``, ``"qpoases"``, ``"hpipm"`` or ``"compiled"`` for a linear MPC; None: ``"ipopt"`` (the
+        study's default), ``""`` for the PI. Part of the key: solvers that stop at different points of a
+        nonconvex problem give different closed loops.
     """
 
     controller: str

@@ -229,26 +229,47 @@ static double max_step(const double *v, const double *dv, int n, double amax) {
     return amax;
 }
 
-/* Buffer layout (tcu_lib.control.linear_qp.Layout): p = (x0 (2), r, xeq (2), rho, wc) as the MPC's
- * parameters, soft (1), ulb, uub, U (2 Np each; U in: the guess, out: the solution), sp, sm (2 each, out),
- * lamx (2 Np + 4, out), nu (2, out), y (Np + 1, out), xN (2, out), opts (tol, max_iter, verbose), info
- * (objective, iterations, mu, dual_inf, primal_inf, stage, penalty; out) */
-int lqp_buffer_size(int Np) { return 7 + 1 + 6 * Np + 4 + 2 * Np + 4 + 2 + Np + 1 + 2 + 3 + 7; }
+/* Buffer layout (tcu_lib.control.linear_qp.Layout, which compares itself with lqp_offsets): p = (x0 (2), r,
+ * xeq (2), rho, wc) as the MPC's parameters, soft (1), ulb, uub, U (2 Np each; U in: the guess, out: the
+ * solution), sp, sm (2 each, out), lamx (2 Np + 4, out), nu (2, out), y (Np + 1, out), xN (2, out), opts
+ * (tol, max_iter, verbose), info (objective, iterations, mu, dual_inf, primal_inf, stage, penalty; out) */
+enum { F_P, F_SOFT, F_ULB, F_UUB, F_U, F_SP, F_SM, F_LAMX, F_NU, F_Y, F_XN, F_OPTS, F_INFO, F_END };
+
+/* o[f]: offset of field f; o[F_END]: the buffer's length */
+static void layout(int Np, int *o) {
+    int n = 2 * Np, size[F_END] = {7, 1, n, n, n, 2, 2, n + 4, 2, Np + 1, 2, 3, 7};
+    o[0] = 0;
+    for (int f = 0; f < F_END; f++) o[f + 1] = o[f] + size[f];
+}
+
+int lqp_buffer_size(int Np) {
+    int o[F_END + 1];
+    layout(Np, o);
+    return o[F_END];
+}
+
+/* The offsets of the fields into out (F_END + 1 ints, the last the length); returns their number */
+int lqp_offsets(int Np, int *out) {
+    layout(Np, out);
+    return F_END + 1;
+}
 
 /* Status: 0 solved, 1 iteration limit, 2 a non-finite number, 4 a factorisation failed */
 int lqp_solve(void *prob, double *b) {
     QP *q = (QP *)prob;
-    int Np = q->Np, n = 2 * Np;
-    const double *x0 = b, *xeq = b + 3;
-    double r = b[2], rho = b[5], wc = b[6];
-    int soft = b[7] != 0.0;
-    const double *ulb = b + 8, *uub = ulb + n;
-    double *U = b + 8 + 2 * n, *sp = U + n, *sm = sp + 2, *lamx = sm + 2, *nuo = lamx + n + 4;
-    double *yo = nuo + 2, *xNo = yo + Np + 1, *opts = xNo + 2, *info = opts + 3;
+    int Np = q->Np, n = 2 * Np, o[F_END + 1];
+    layout(Np, o);
+    const double *x0 = b + o[F_P], *xeq = b + o[F_P] + 3;
+    double r = b[o[F_P] + 2], rho = b[o[F_P] + 5], wc = b[o[F_P] + 6];
+    int soft = b[o[F_SOFT]] != 0.0;
+    const double *ulb = b + o[F_ULB], *uub = b + o[F_UUB];
+    double *U = b + o[F_U], *sp = b + o[F_SP], *sm = b + o[F_SM], *lamx = b + o[F_LAMX], *nuo = b + o[F_NU];
+    double *yo = b + o[F_Y], *xNo = b + o[F_XN], *opts = b + o[F_OPTS], *info = b + o[F_INFO];
     double tol = opts[0];
     int max_iter = (int)opts[1];
     double *u = q->u, *x = q->x, *zl = q->zl, *zu = q->zu, *gl = q->gl, *gu = q->gu, *rd = q->rd;
-    double zp[2], zm[2], nu[2] = {0.0, 0.0}, spv[2] = {0.0, 0.0}, smv[2] = {0.0, 0.0};
+    double zp[2] = {0.0, 0.0}, zm[2] = {0.0, 0.0}, nu[2] = {0.0, 0.0};
+    double spv[2] = {0.0, 0.0}, smv[2] = {0.0, 0.0};
     int nfree = 0;
 
     /* start: the guess pushed into the box by a tenth of its width */
@@ -298,13 +319,15 @@ int lqp_solve(void *prob, double *b) {
         /* residuals: dual (inputs, slacks), primal (terminal rows), complementarity */
         gradient(q, r, wc, nu, rd);
         dinf = 0.0;
-        double comp = 0.0;
+        double comp = 0.0, rsum = 0.0; /* rsum: the residuals' sum, so that a NaN among them is seen (dmax
+                                        * can drop one) */
         for (int k = 0; k < n; k++) {
             if (q->fixed[k]) {
                 rd[k] = 0.0;
                 continue;
             }
             rd[k] += zu[k] - zl[k];
+            rsum += rd[k];
             dinf = dmax(dinf, fabs(rd[k]));
             comp += gl[k] * zl[k] + gu[k] * zu[k];
         }
@@ -314,13 +337,14 @@ int lqp_solve(void *prob, double *b) {
             if (soft) {
                 rdp[j] = rho - nu[j] - zp[j];
                 rdm[j] = rho + nu[j] - zm[j];
+                rsum += rdp[j] + rdm[j];
                 dinf = dmax(dinf, dmax(fabs(rdp[j]), fabs(rdm[j])));
                 comp += spv[j] * zp[j] + smv[j] * zm[j];
             }
         }
         pinf = dmax(fabs(rc[0]), fabs(rc[1]));
         mu = npairs ? comp / npairs : 0.0;
-        if (!isfinite(dinf + pinf + mu)) {
+        if (!isfinite(rsum + rc[0] + rc[1] + dinf + pinf + mu)) {
             status = 2;
             break;
         }
@@ -426,7 +450,9 @@ int lqp_solve(void *prob, double *b) {
                 dnu[1] += c1;
                 for (int k = 0; k < n; k++) du[k] += c0 * q->dphi0[k] + c1 * q->dphi1[k];
             }
-            double amax = 1.0;
+            /* the largest step to the boundary, capped at 1 for the affine step and at 1 / 0.995 for the
+             * corrector's (whose step is 0.995 of it, so a full step is taken where the boundary allows) */
+            double amax = corr ? 1.0 / 0.995 : 1.0;
             for (int k = 0; k < n; k++) {
                 if (q->fixed[k]) {
                     du[k] = dzl[k] = dzu[k] = 0.0;
@@ -438,8 +464,8 @@ int lqp_solve(void *prob, double *b) {
                 if (du[k] < 0.0 && gl[k] + amax * du[k] < 0.0) amax = -gl[k] / du[k];
                 if (du[k] > 0.0 && gu[k] - amax * du[k] < 0.0) amax = gu[k] / du[k];
             }
-            amax = dmin(amax, max_step(zl, dzl, n, 1.0));
-            amax = dmin(amax, max_step(zu, dzu, n, 1.0));
+            amax = max_step(zl, dzl, n, amax);
+            amax = max_step(zu, dzu, n, amax);
             if (soft) {
                 for (int j = 0; j < 2; j++) {
                     dsp[j] = (-rsp[j] + dnu[j]) / sigp[j];
@@ -447,10 +473,10 @@ int lqp_solve(void *prob, double *b) {
                     dzp[j] = (csp[j] - zp[j] * dsp[j]) / spv[j];
                     dzm[j] = (csm[j] - zm[j] * dsm[j]) / smv[j];
                 }
-                amax = dmin(amax, max_step(spv, dsp, 2, 1.0));
-                amax = dmin(amax, max_step(smv, dsm, 2, 1.0));
-                amax = dmin(amax, max_step(zp, dzp, 2, 1.0));
-                amax = dmin(amax, max_step(zm, dzm, 2, 1.0));
+                amax = max_step(spv, dsp, 2, amax);
+                amax = max_step(smv, dsm, 2, amax);
+                amax = max_step(zp, dzp, 2, amax);
+                amax = max_step(zm, dzm, 2, amax);
             } else {
                 dsp[0] = dsp[1] = dsm[0] = dsm[1] = dzp[0] = dzp[1] = dzm[0] = dzm[1] = 0.0;
             }
