@@ -60,6 +60,11 @@ MAX_ITER = 100
 _lib: Any = None
 
 
+def _all_zero(v: Any) -> bool:
+    """Whether a bound of the terminal rows is 0 (a float, as the MPC passes it, without numpy's ~10 us)."""
+    return v == 0.0 if isinstance(v, float | int) else not np.any(np.asarray(v))
+
+
 def load() -> Any:
     """The compiled library (built on first use), with the argument types of its functions."""
     global _lib
@@ -167,6 +172,10 @@ class CompiledQP:
                 and self._ssm.stop == V.n == 2 * ocp.Np + 4 and ocp.G.n == 2):
             raise RuntimeError("CompiledQP: the NLP's variables are not [U, sp, sm] with two terminal rows")
         self._stats: dict = {}
+        #: the last bounds checked and their terminal kind: a new pair of arrays is checked again, arrays
+        #: changed in place are not (the MPC never changes them; OCP.bounds makes new ones per target)
+        self._checked: tuple | None = None
+        self._soft = True
 
     def __del__(self):
         handle, lib = getattr(self, "_handle", None), getattr(self, "_lib", None)
@@ -177,20 +186,14 @@ class CompiledQP:
     def __call__(self, *, x0, p, lbx, ubx, lbg=0.0, ubg=0.0) -> dict:
         t0 = time.perf_counter()
         v, su = self._v, self._su
-        lbx, ubx = np.asarray(lbx, dtype=float).ravel(), np.asarray(ubx, dtype=float).ravel()
-        # what the C side can solve: finite input bounds, slacks >= 0 either free above (soft) or fixed at 0
-        # (hard), equality terminal rows (OCP.bounds gives these; anything else is an error, not ignored)
-        s_lo, s_hi = lbx[self._nu:].tolist(), ubx[self._nu:].tolist()
-        soft = s_hi == [np.inf] * 4
-        if s_lo != [0.0] * 4 or not (soft or s_hi == [0.0] * 4):
-            raise ValueError(f"CompiledQP: the slacks' bounds must be [0, inf) (soft terminal) or [0, 0] "
-                             f"(hard), got lbx {s_lo}, ubx {s_hi}")
-        lo, hi = lbx[su], ubx[su]
-        if not (np.isfinite(lo).all() and np.isfinite(hi).all() and (lo <= hi).all()):
-            raise ValueError("CompiledQP: the input bounds must be finite with lbx <= ubx")
-        if np.any(np.asarray(lbg) != 0.0) or np.any(np.asarray(ubg) != 0.0):
+        if self._checked is None or self._checked[0] is not lbx or self._checked[1] is not ubx:
+            self._soft = self._check_bounds(lbx, ubx)  # once per pair of arrays (the MPC's, per target)
+            self._checked = (lbx, ubx)
+        if not (_all_zero(lbg) and _all_zero(ubg)):
             raise ValueError(f"CompiledQP: the terminal rows are equalities (lbg = ubg = 0), got lbg "
                              f"{lbg!r}, ubg {ubg!r}")
+        lbx, ubx = np.asarray(lbx, dtype=float).ravel(), np.asarray(ubx, dtype=float).ravel()
+        lo, hi, soft = lbx[su], ubx[su], self._soft
         v["p"][:] = np.asarray(p, dtype=float).ravel()
         v["soft"][0] = 1.0 if soft else 0.0
         v["ulb"][:], v["uub"][:], v["U"][:] = lo, hi, np.asarray(x0, dtype=float).ravel()[su]
@@ -205,6 +208,21 @@ class CompiledQP:
         return {"x": w, "f": info[0], "lam_x": out[o["lamx"]], "lam_g": out[o["nu"]],
                 "U": w[:self._nu].reshape(-1, 2), "y": out[o["y"]], "x_N": out[o["xN"]], "stage": info[5],
                 "penalty": info[6]}
+
+    def _check_bounds(self, lbx, ubx) -> bool:
+        """Whether the terminal is soft, after checking that the bounds are what the C side solves: finite
+        input bounds with lbx <= ubx, slacks >= 0 either free above (soft) or fixed at 0 (hard); anything
+        else raises instead of being ignored (:meth:`OCP.bounds` gives the allowed kinds)."""
+        lbx, ubx = np.asarray(lbx, dtype=float).ravel(), np.asarray(ubx, dtype=float).ravel()
+        s_lo, s_hi = lbx[self._nu:].tolist(), ubx[self._nu:].tolist()
+        soft = s_hi == [np.inf] * 4
+        if s_lo != [0.0] * 4 or not (soft or s_hi == [0.0] * 4):
+            raise ValueError(f"CompiledQP: the slacks' bounds must be [0, inf) (soft terminal) or [0, 0] "
+                             f"(hard), got lbx {s_lo}, ubx {s_hi}")
+        lo, hi = lbx[self._su], ubx[self._su]
+        if not (np.isfinite(lo).all() and np.isfinite(hi).all() and (lo <= hi).all()):
+            raise ValueError("CompiledQP: the input bounds must be finite with lbx <= ubx")
+        return soft
 
     def stats(self) -> dict:
         """Statistics of the last call (IPOPT's keys where they exist)."""
