@@ -213,19 +213,26 @@ def load_library(path: Path) -> Any:
     return lib
 
 
-class Layout:
-    """Offsets of the one buffer :func:`nip_solve` reads and writes (the order of ``csrc/nnarx_ip.c``)."""
+class BufferLayout:
+    """Named fields laid one after the other in one buffer of doubles, as a C solver reads them: ``slices``
+    (name -> slice, in order) and the length ``n``."""
 
-    def __init__(self, N: int, Np: int):
-        sizes = [("x0", 3 * N), ("scalars", 4), ("yeq", N), ("ulb", 2 * Np), ("uub", 2 * Np), ("U", 2 * Np),
-                 ("sp", N), ("sm", N), ("lamx", 2 * Np + 2 * N), ("nu", N), ("Y", Np), ("lamdyn", Np),
-                 ("opts", 7), ("info", 7)]
+    def __init__(self, sizes: list[tuple[str, int]]):
         self.slices: dict[str, slice] = {}
         n = 0
         for name, size in sizes:
             self.slices[name] = slice(n, n + size)
             n += size
         self.n = n
+
+
+class Layout(BufferLayout):
+    """Offsets of the one buffer :func:`nip_solve` reads and writes (the order of ``csrc/nnarx_ip.c``)."""
+
+    def __init__(self, N: int, Np: int):
+        super().__init__([("x0", 3 * N), ("scalars", 4), ("yeq", N), ("ulb", 2 * Np), ("uub", 2 * Np),
+                          ("U", 2 * Np), ("sp", N), ("sm", N), ("lamx", 2 * Np + 2 * N), ("nu", N), ("Y", Np),
+                          ("lamdyn", Np), ("opts", 7), ("info", 7)])
 
 
 class CompiledSolver:

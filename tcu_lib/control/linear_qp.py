@@ -85,20 +85,15 @@ def load() -> Any:
     return _lib
 
 
-class Layout:
+class Layout(compiled.BufferLayout):
     """Offsets of the one buffer ``lqp_solve`` reads and writes (the order of ``csrc/linear_qp.c``;
     :meth:`c_offsets` gives the C side's, which :class:`CompiledQP` compares with these)."""
 
     def __init__(self, Np: int):
         # p: the MPC's parameters as they come, [x (2), r, x_eq (2), rho, w]; the outputs U .. xN in one piece
-        sizes = [("p", 7), ("soft", 1), ("ulb", 2 * Np), ("uub", 2 * Np), ("U", 2 * Np), ("sp", 2), ("sm", 2),
-                 ("lamx", 2 * Np + 4), ("nu", 2), ("y", Np + 1), ("xN", 2), ("opts", 3), ("info", 7)]
-        self.slices: dict[str, slice] = {}
-        n = 0
-        for name, size in sizes:
-            self.slices[name] = slice(n, n + size)
-            n += size
-        self.n = n
+        super().__init__([("p", 7), ("soft", 1), ("ulb", 2 * Np), ("uub", 2 * Np), ("U", 2 * Np), ("sp", 2),
+                          ("sm", 2), ("lamx", 2 * Np + 4), ("nu", 2), ("y", Np + 1), ("xN", 2), ("opts", 3),
+                          ("info", 7)])
 
     def offsets(self) -> list[int]:
         """The start of each field in order, then the buffer's length."""
