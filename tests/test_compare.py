@@ -89,3 +89,23 @@ def test_window_starts_are_common_to_both_models():
     np.testing.assert_array_equal(compare.window_starts([lin, nn2], df, 10), np.arange(2, 40))
     np.testing.assert_array_equal(compare.window_starts([nn2, nn8], df, 10), np.arange(8, 40))
     np.testing.assert_array_equal(compare.window_starts([lin], df, 10), np.arange(0, 40))
+
+
+def test_a_heat_loss_model_predicts_its_own_heater_only_record():
+    """The open-loop comparison runs the model with its affine term c = [ell T_loss, 0]': on a heater-only
+    record of a model with the heat loss (ell = 0.01 toward 45 degC: 0.45 K per step) the 30-step RMSE of that
+    model itself is about the noise (measured 0.15 K), far below persistence (7.6 K); without c the free runs
+    drift by the loss term (measured 10.6 K, worse than persistence)."""
+    truth = LinearModel(a=0.3, b_h=0.9, b_c=0.0, Q=np.diag([1e-3, 4e-4]), R=1e-2, ell=0.01, T_loss=45.0)
+    rng = np.random.default_rng(11)
+    n, u, k = 400, np.zeros((400, 2)), 0
+    while k < n:  # heater held at a random duty (or off) for 20-60 steps
+        hold = int(rng.integers(20, 60))
+        u[k:k + hold, 0] = rng.uniform(0, 1) * (rng.uniform() < 0.7)
+        k += hold
+    _, y = truth.simulate(u, [50.0, 50.0], rng=rng)
+    df = pd.DataFrame({"t": 6.0 * np.arange(n), "T_feed": y, "u_heat": u[:, 0], "u_cool": u[:, 1]})
+    starts, err = open_loop_errors(truth, df, 30)
+    persistence = y[starts + 30] - y[starts]
+    rmse, rmse_persistence = np.sqrt(np.mean(err[:, -1] ** 2)), np.sqrt(np.mean(persistence ** 2))
+    assert rmse < 0.3 and rmse < 0.05 * rmse_persistence, (rmse, rmse_persistence)

@@ -5,7 +5,9 @@ with the measured inputs :math:`u_k, \dots, u_{k+N_T-1}` and no further measurem
 
 * the linear model starts from its Kalman estimate :math:`\hat x_{k|k}` (the filterpy filter of
   :meth:`tcu_lib.models.linear.LinearModel.kalman_filter` run over rows :math:`0..k`), which is the state the
-  linear MPC starts from;
+  linear MPC starts from, and runs eq. (4) noise-free, :math:`x_{j+1} = A x_j + B u_j + c` with the affine
+  term :math:`c` of a model with the heat loss (:meth:`~tcu_lib.models.linear.LinearModel.rollout`, all
+  windows at once);
 * the NNARX starts from its measured state :math:`x_k` (eq. 7: the last :math:`N` outputs up to
   :math:`y_k` and inputs up to :math:`u_{k-1}`), which is the state the NN-MPC starts from.
 
@@ -96,13 +98,10 @@ def open_loop_predictions(model, df: pd.DataFrame, horizon: int,
     u = df[columns(model, df)[1]].to_numpy(dtype=float)
     idx = starts[:, None] + np.arange(horizon)[None, :]  # (W, h) rows of u_k .. u_{k+h-1}
     if isinstance(model, LinearModel):
-        x = filtered_states(model, df)[starts]  # (W, 2)
-        y_hat = np.empty((len(starts), horizon))
-        for j in range(horizon):
-            # x_{k+1} = A x_k + B u_k ; y = C x
-            x = x @ model.A.T + u[idx[:, j]] @ model.B.T
-            y_hat[:, j] = x[:, 1]
-        return starts, y_hat
+        # x_{k+1} = A x_k + B u_k + c from x_{k|k} (eq. 4, with the heat-loss term if the model has it)
+        x = model.rollout(filtered_states(model, df)[starts], u[idx])  # (W, h + 1, 2)
+        # y = C x
+        return starts, x[:, 1:, 1].copy()
     if isinstance(model, NNARX):
         if starts.min() < model.N:
             raise ValueError(f"open_loop_predictions: the NNARX needs {model.N} past rows; first start "

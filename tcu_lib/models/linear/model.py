@@ -29,7 +29,13 @@ The model file (:meth:`LinearModel.save`) is JSON with the fields, the fit's rep
 data files it was fitted on; a model with the loss term is written as format version 2 (with a ``loss``
 object), so that a reader of version 1 refuses it instead of dropping the term.
 
-Length: about 600 lines. The class keeps the model, its filter, simulation, exports and its file format in
+The noise-free dynamics on numpy arrays are :meth:`LinearModel.step` and :meth:`LinearModel.rollout` (one
+start state or many); ``simulate``, ``predict`` and the open-loop comparison of Fig. 7
+(:mod:`tcu_lib.study.compare`) run them. The CasADi form for the MPC is :meth:`LinearModel.to_casadi`; the
+Kalman filters (this module's, the likelihood's) add their correction to the same prediction
+:math:`A x + B u + c`.
+
+Length: about 700 lines. The class keeps the model, its filter, simulation, exports and its file format in
 one place (each optional structure touches all of them); the likelihood and the fit are in their own modules.
 """
 
@@ -370,10 +376,115 @@ class LinearModel:
 
     # ---- simulation ----
 
-    def step(self, x: Any, u: Any) -> np.ndarray:
-        """Noise-free step of eq. (4): ``x_next = A x + B u`` (``+ c`` with the loss term)."""
-        x_next = self.A @ np.asarray(x, dtype=float) + self.B @ np.asarray(u, dtype=float)
+    def step(self, x: Any, u: Any, noise: Any = None) -> np.ndarray:
+        r"""One step of eq. (4), :math:`x_{k+1} = A x_k + B u_k + c + n_k`, for one state or many at once.
+
+        The model's simulation on numpy arrays: :meth:`rollout` repeats this step, and :meth:`simulate`,
+        :meth:`predict` and :func:`tcu_lib.study.compare.open_loop_predictions` run :meth:`rollout`. (The
+        Kalman filters write the same prediction with their correction in their own code: ``kalman_filter``'s
+        predict, the likelihood's CasADi recursion, the steady-gain predictors of
+        :func:`~tcu_lib.models.linear.als.innovations` and of the monitor.)
+
+        Parameters
+        ----------
+        x : array_like (2,) or (W, 2)
+            State :math:`x_k` [degC], or W states (one per row).
+        u : array_like (2,) or (W, 2)
+            Input :math:`u_k = [u^{heat}_k, u^{cool}_k]` [-], broadcast against ``x``.
+        noise : array_like (2,) or (W, 2), optional
+            Process noise :math:`n_k` [K]; default none (the noise-free step).
+
+        Returns
+        -------
+        ndarray (2,) or (W, 2)
+            :math:`x_{k+1}`, computed as ``x @ A.T + u @ B.T``, then ``+ c`` with the loss term (:attr:`c`;
+            without it nothing is added), then ``+ noise`` (added to ``c`` first).
+
+        Raises
+        ------
+        ValueError
+            ``x``, ``u`` or ``noise`` not of shape (2,) or (W, 2).
+
+        Notes
+        -----
+        One state and W >= 2 states at once agree to round-off, not always to the last bit: numpy evaluates
+        ``x @ A.T`` of one state (also of shape (1, 2)) as a matrix-vector product and of several as a matrix
+        product (BLAS gemv and gemm, which may round differently).
+        """
+        x, u = np.asarray(x, dtype=float), np.asarray(u, dtype=float)
+        for name, v in (("x", x), ("u", u)):
+            if v.ndim not in (1, 2) or v.shape[-1] != 2:
+                raise ValueError(f"step: {name} must have shape (2,) or (W, 2), got {v.shape}")
+        # x_{k+1} = A x_k + B u_k
+        x_next = x @ self.A.T + u @ self.B.T
+        if noise is not None:
+            noise = np.asarray(noise, dtype=float)
+            if noise.ndim not in (1, 2) or noise.shape[-1] != 2:
+                raise ValueError(f"step: noise must have shape (2,) or (W, 2), got {noise.shape}")
+            # + c + n_k (the affine term of the loss added to the noise first)
+            return x_next + (noise + self.c if self.has_loss else noise)
+        # + c (the affine term of the heat loss)
         return x_next + self.c if self.has_loss else x_next
+
+    def rollout(self, x0: Any, u: Any, noise: Any = None) -> np.ndarray:
+        r"""States of eq. (4) from ``x0`` under the inputs ``u``, from one start state or from many at once.
+
+        :math:`x_{k+1} = A x_k + B u_k + c + n_k` (:meth:`step`), :math:`k = 0 .. N-1`; noise-free unless
+        ``noise`` is given. The output of state :math:`x_k` is :math:`y_k = C x_k` = ``x[..., k, 1]``.
+
+        Parameters
+        ----------
+        x0 : array_like (2,) or (W, 2)
+            Start state :math:`x_0` [degC], or W start states (one per row).
+        u : array_like (N, 2) or (W, N, 2)
+            Inputs :math:`u_0 .. u_{N-1}` [-]: one sequence (for every start state), or one per start state.
+        noise : array_like, optional
+            Process noise :math:`n_0 .. n_{N-1}` [K] of the shape of the states' steps, (N, 2) or (W, N, 2)
+            (:meth:`simulate` draws it); default none.
+
+        Returns
+        -------
+        ndarray (N + 1, 2) or (W, N + 1, 2)
+            States :math:`x_0 .. x_N` (``x[..., 0, :]`` = ``x0``).
+
+        Raises
+        ------
+        ValueError
+            ``x0``, ``u`` or ``noise`` of another shape (the message names the parameter and the shape
+            expected).
+
+        Examples
+        --------
+        Without input the loss alone relaxes :math:`x^1` toward :math:`T_{loss}` (here by 1 % of the gap per
+        step) and :math:`x^2` follows it:
+
+        >>> import numpy as np
+        >>> m = LinearModel(a=0.5, b_h=0.7, b_c=-2.0, Q=np.eye(2), R=0.01, ell=0.01, T_loss=20.0)
+        >>> m.rollout([60.0, 60.0], np.zeros((2, 2))).round(6).tolist()
+        [[60.0, 60.0], [59.6, 60.0], [59.204, 59.8]]
+        >>> m.rollout([[60.0, 60.0], [20.0, 20.0]], np.zeros((2, 2)))[1, -1].tolist()  # T_loss: at rest
+        [20.0, 20.0]
+        """
+        x0, u = np.asarray(x0, dtype=float), np.asarray(u, dtype=float)
+        if x0.ndim not in (1, 2) or x0.shape[-1] != 2:
+            raise ValueError(f"rollout: x0 must have shape (2,) or (W, 2), got {x0.shape}")
+        if u.ndim not in (2, 3) or u.shape[-1] != 2 or (u.ndim == 3 and (x0.ndim != 2 or len(u) != len(x0))):
+            starts = f"W = {len(x0)}" if x0.ndim == 2 else "x0 is one state"
+            raise ValueError(f"rollout: u must have shape (N, 2), or (W, N, 2) with one sequence per start "
+                             f"state of x0 ({starts}), got {u.shape}")
+        lead, n = x0.shape[:-1], u.shape[-2]
+        if noise is not None:
+            noise = np.asarray(noise, dtype=float)
+            if noise.shape != (*lead, n, 2):
+                raise ValueError(f"rollout: noise must have shape {(*lead, n, 2)} (one n_k per step and "
+                                 f"start state), got {noise.shape}")
+        x = np.empty((*lead, n + 1, 2))
+        x[..., 0, :] = x0
+        for k in range(n):
+            # x_{k+1} = A x_k + B u_k + c (+ n_k)
+            n_k = None if noise is None else noise[..., k, :]
+            x[..., k + 1, :] = self.step(x[..., k, :], u[..., k, :], n_k)
+        return x
 
     def output(self, x: Any) -> float:
         """Noise-free output of eq. (4): ``y = C x`` [degC]."""
@@ -381,7 +492,7 @@ class LinearModel:
 
     def simulate(self, u: Any, x0: Any,
                  rng: np.random.Generator | None = None) -> tuple[np.ndarray, np.ndarray]:
-        """Simulate eq. (4) open loop over the inputs ``u`` (N, 2).
+        """Simulate eq. (4) open loop over the inputs ``u`` (N, 2): :meth:`rollout` with, optionally, noise.
 
         Parameters
         ----------
@@ -399,26 +510,27 @@ class LinearModel:
             States x_0 .. x_N.
         y : ndarray (N,)
             Outputs y_0 .. y_{N-1}, aligned with ``u`` (row k = (y_k, u_k)).
+
+        Raises
+        ------
+        ValueError
+            ``u`` not of shape (N, 2), or ``x0`` not of shape (2,).
         """
         u = np.asarray(u, dtype=float)
         if u.ndim != 2 or u.shape[1] != 2:
             raise ValueError(f"simulate: u must have shape (N, 2), got {u.shape}")
-        x = np.empty((len(u) + 1, 2))
-        x[0] = np.asarray(x0, dtype=float)
+        if np.shape(x0) != (2,):
+            raise ValueError(f"simulate: x0 must have shape (2,), got {np.shape(x0)}")
         if rng is None:
-            w, v = np.zeros((len(u), 2)), np.zeros(len(u))
-        else:
-            # n_k = L z_k with Q = L L' and z_k ~ N(0, I); n^y_k = sqrt(R) z'_k
-            w = rng.standard_normal((len(u), 2)) @ np.linalg.cholesky(self.Q).T
-            v = rng.standard_normal(len(u)) * math.sqrt(self.R)
-        if self.has_loss:
-            w = w + self.c  # the affine term of the loss, added to the noise once
-        for k in range(len(u)):
-            # x_{k+1} = A x_k + B u_k (+ c) + n_k
-            x[k + 1] = self.A @ x[k] + self.B @ u[k] + w[k]
+            x = self.rollout(x0, u)  # x_{k+1} = A x_k + B u_k (+ c)
+            return x, x[:-1, 1].copy()  # y_k = C x_k
+        # n_k = L z_k with Q = L L' and z_k ~ N(0, I); n^y_k = sqrt(R) z'_k
+        w = rng.standard_normal((len(u), 2)) @ np.linalg.cholesky(self.Q).T
+        v = rng.standard_normal(len(u)) * math.sqrt(self.R)
+        # x_{k+1} = A x_k + B u_k (+ c) + n_k
+        x = self.rollout(x0, u, w)
         # y_k = C x_k + n^y_k
-        y = x[:-1, 1] + v
-        return x, y
+        return x, x[:-1, 1] + v
 
     # ---- the likelihood and its filter ----
 
