@@ -19,12 +19,15 @@ from . import io
 #: Colours of the controllers (and the reference), used by every figure of the study.
 COLORS = {"PI": "#1b9e77", "Linear MPC": "#d95f02", "NN-MPC": "#7570b3", "reference": "#444444",
           # the two linear MPCs of Table 1: the paper's in its colour, the deployed one in a lighter orange
-          "Linear MPC, MLE noise model": "#d95f02", "Linear MPC, deployed": "#e6ab02"}
+          "Linear MPC, MLE noise model": "#d95f02", "Linear MPC, deployed": "#e6ab02",
+          # the offset-free MPCs: darker shades of their models' colours
+          "Linear MPC, deployed, offset-free": "#a6761d", "NN-MPC, offset-free": "#3f3a80"}
 
 #: Line styles of the controllers, so that traces that overlap stay apart (also in print and for readers who
 #: do not tell the colours apart).
 LINESTYLES = {"PI": "-", "Linear MPC, MLE noise model": "--", "Linear MPC, deployed": "-.",
-              "NN-MPC": (0, (1, 1)), "Linear MPC": "--"}
+              "NN-MPC": (0, (1, 1)), "Linear MPC": "--", "Linear MPC, deployed, offset-free": "-",
+              "NN-MPC, offset-free": "-"}
 #: The paper's words for the code's names, for legends.
 TERMS = {"lifted": "lifted (this study)", "multiple_shooting": "multiple shooting (as in the paper)",
          "free_run": "free run", "one_step": "one-step"}

@@ -211,9 +211,23 @@ class EquilibriumSolver:
         u = np.array([ell * (T - T_loss) / b_h, 0.0] if T >= T_loss else [0.0, ell * (T - T_loss) / b_c])
         return np.clip(u, 0.0, self.m.u_max)  # at T_max: 1 up to round-off
 
-    def reach_gap(self, r: float) -> tuple[float, np.ndarray]:
-        """:math:`\\min_{u \\in \\mathcal U}` |steady output at u - r| [K] and the minimising u."""
+    def _top(self, u_max: Any) -> np.ndarray | None:
+        """Lower upper input bounds of a solve (``u_max``, an NNARX only), or None for the usual ones."""
+        if u_max is None:
+            return None
+        if self.m.kind == "linear":
+            raise ValueError("EquilibriumSolver: u_max applies to the NNARX (an offset-free NN-MPC's heater "
+                             "gain); the linear model's equilibrium has its own input bounds")
+        top = np.minimum(self.m.u_max, np.asarray(u_max, dtype=float))
+        if top.shape != (2,) or not np.all(np.isfinite(top)) or np.any(top < 0.0):
+            raise ValueError(f"EquilibriumSolver: u_max must be two finite bounds >= 0, got {u_max!r}")
+        return top
+
+    def reach_gap(self, r: float, u_max: Any = None) -> tuple[float, np.ndarray]:
+        """:math:`\\min_{u \\in \\mathcal U}` |steady output at u - r| [K] and the minimising u (inputs up to
+        ``u_max``, default the model's bounds)."""
         r = finite(r, "r")
+        top = self._top(u_max)
         if self.m.kind == "linear":
             loss = self._loss_terms()
             if loss is None:
@@ -224,10 +238,12 @@ class EquilibriumSolver:
         # the SQP solver first where chosen; IPOPT (again) unless that found r reachable
         for reach in ([self._sqp[1]] if self._sqp else []) + [self._reach]:
             for u0 in self.REACH_STARTS:
+                u0 = u0 if top is None else tuple(np.minimum(u0, top))
                 t0 = abs(self.m.steady_residual(r, u0))
-                sol = reach(x0=[*u0, t0 + 1.0], p=r, lbx=[0.0, 0.0, 0.0], ubx=[1.0, 1.0, math.inf],
+                hi = (1.0, 1.0) if top is None else tuple(top)
+                sol = reach(x0=[*u0, t0 + 1.0], p=r, lbx=[0.0, 0.0, 0.0], ubx=[*hi, math.inf],
                             lbg=0.0, ubg=math.inf)
-                u = np.clip(np.array(sol["x"]).ravel()[:2], 0.0, 1.0)
+                u = np.clip(np.array(sol["x"]).ravel()[:2], 0.0, 1.0 if top is None else top)
                 # the true residual at the returned u (not the solver's t, loose if the solver failed)
                 t = abs(self.m.steady_residual(r, u)) if np.all(np.isfinite(u)) else math.inf
                 if t < best_t:
@@ -245,11 +261,13 @@ class EquilibriumSolver:
             y -= h / dh
         return y
 
-    def solve(self, r: float) -> Equilibrium:
-        """Solve eq. (15) for reference ``r`` [degC]; an unreachable r is reported, not raised."""
+    def solve(self, r: float, u_max: Any = None) -> Equilibrium:
+        """Solve eq. (15) for reference ``r`` [degC], with inputs up to ``u_max`` (default the model's
+        bounds; lower ones for an NNARX only); an unreachable r is reported, not raised."""
         r = finite(r, "r")
         m = self.m
-        gap, u_near = self.reach_gap(r)
+        top = self._top(u_max)
+        gap, u_near = self.reach_gap(r, u_max)
         loss = self._loss_terms()
         if self.method == "analytic" and loss is not None:
             ell, T_loss, b_h, b_c, T_min, T_max = loss
@@ -270,11 +288,14 @@ class EquilibriumSolver:
                 if best_w is not None:
                     break
                 for u0 in (*self.STARTS, tuple(u_near)):
+                    u0 = u0 if top is None else tuple(np.minimum(u0, top))
                     if self.method == "structured":
-                        w0, lbx, ubx = [r, *u0], [-math.inf, 0.0, 0.0], [math.inf, 1.0, 1.0]
+                        hi = (1.0, 1.0) if top is None else tuple(top)
+                        w0, lbx, ubx = [r, *u0], [-math.inf, 0.0, 0.0], [math.inf, *hi]
                     else:
                         w0 = [*m.x_of(r, u0), *u0]
-                        lbx, ubx = [-math.inf] * m.nx + [0.0, 0.0], [math.inf] * m.nx + [*m.u_max]
+                        hi = tuple(m.u_max) if top is None else tuple(top)
+                        lbx, ubx = [-math.inf] * m.nx + [0.0, 0.0], [math.inf] * m.nx + [*hi]
                     sol = econ(x0=w0, p=r, lbx=lbx, ubx=ubx, lbg=0.0, ubg=0.0)
                     w, f = np.array(sol["x"]).ravel(), float(np.asarray(sol["f"]).ravel()[0])
                     if econ.stats()["success"] and np.all(np.isfinite(w)) and f < best_f - 1e-12:
@@ -284,10 +305,10 @@ class EquilibriumSolver:
                 u = u_near
                 x = m.x_of(r if m.kind == "linear" else self._polish(r, u), u)
             elif self.method == "structured":
-                u = np.clip(best_w[1:3], 0.0, 1.0)
+                u = np.clip(best_w[1:3], 0.0, 1.0 if top is None else top)
                 x = m.x_of(self._polish(best_w[0], u), u)
             else:
-                u = np.clip(best_w[m.nx:], 0.0, 1.0)
+                u = np.clip(best_w[m.nx:], 0.0, 1.0 if top is None else top)
                 x = best_w[:m.nx]
         y = m.y_of(x)
         # max |x - f(x, u)|: the fixed-point check of the result

@@ -56,6 +56,34 @@ Every solution reports ``terminal_violation`` and ``terminal_relaxed``; ``termin
 paper's problem unchanged (the slacks fixed to 0). :func:`largest_feasible_step` finds, by bisection on the
 hard problem's feasibility, the largest step the terminal equality allows.
 
+Offset-free MPC
+---------------
+With ``disturbance=DisturbanceModel()`` the MPC tracks the reference without a steady offset where its
+model's steady gain is off (beyond the paper; Pannocchia and Rawlings 2003, Maeder, Borrelli and Morari
+2009). Its estimator (:meth:`MPC.make_estimator`) models the measured output as :math:`y = g(x) + d` with an
+integrating disturbance d and returns :math:`[\hat x; \hat d]`. Since d enters the output additively,
+eq. (14) for the unit's output is eq. (14) for the model's output at the shifted reference,
+:math:`(g(x) + \hat d - r)^2 = (g(x) - (r - \hat d))^2`, and so are eq. (15) and the terminal constraint of
+eq. (16): the target calculation and the OCP are the paper's, solved for :math:`r - \hat d`. One more step
+makes the hold offset-free with the paper's *economic* cost: eq. (15) trades tracking for energy at the
+steady state and holds the output :math:`\lambda / (2\, \partial y / \partial u)` below its reference, an
+economic offset computed from the model's steady gain (0.27 K for the deployed linear model, whose loss
+slope is several times the unit's), and with the terminal equality the closed loop settles at that
+economic optimum of its model (it sags toward it over the horizon and returns only at the end, a turnpike),
+whatever target eq. (16) ends at. So the offset-free MPC solves the paper's problem for the reference
+:math:`r'` whose economic equilibrium has exactly the output :math:`r - \hat d`, :math:`y^{eq}(r') = r - \hat
+d` (found by the fixed-point steps :math:`r' \leftarrow r' + (r - \hat d - y^{eq}(r'))`, from last tick's
+economic offset; :data:`TARGET_TOL`): then that steady state is the optimum of the stage cost itself, the
+shift is the Lagrange multiplier of the output constraint of the tracking target problem (a rotated stage
+cost, :math:`l + \mu (y - r)`), and :math:`\lambda` still prices the energy of every transient
+(:attr:`MPC.info` ``r_used`` is :math:`r'`). At a steady state the estimator's prediction error is zero, so
+:math:`y = g(\hat x) + \hat d = r`, whatever the model's steady error. A target the actuators cannot hold
+(no :math:`r'` reaches it) falls back to :math:`r' = r - \hat d`. The warm start treats
+the target as unchanged while r is (``setpoint`` of :meth:`MPC.solve`), so the small tick-to-tick moves of
+:math:`\hat d` do not trigger the starts of a target change. The disturbance must be detectable: for the
+linear model that needs the heat-loss term (the paper's eq. (4) integrates; :func:`~tcu_lib.control.
+estimators.detectable`).
+
 Closed loop and fallbacks
 -------------------------
 :meth:`MPC.step` follows :class:`tcu_lib.protocols.Controller` (``period_s`` = 6, ``step(x, r)``, ``info``,
@@ -117,7 +145,7 @@ from ..settings import HORIZON, LAMBDA, MODEL_PERIOD_S
 from .compiled import CompiledSolver
 from .cost import stage_cost
 from .equilibrium import Equilibrium, EquilibriumSolver
-from .estimators import HistoryEstimator, KalmanEstimator
+from .estimators import DisturbanceModel, HistoryEstimator, KalmanEstimator
 from .fastcall import BufferedFunction
 from .ipopt import IPOPT_QUIET, STATUS_CODES, SUCCESS_STATUSES
 from .linear_qp import CompiledQP
@@ -132,6 +160,10 @@ from .starts import ParallelStarts, parallel_by_default, toward_target
 SOLVERS = ("ipopt", "compiled")
 #: Weight rho of the exact l1 penalty on the terminal slacks [K^2 per K]; see the module notes.
 RHO = 1.0e4
+#: Offset-free MPC's target calculation (module notes): the reference r' of eq. (14) whose equilibrium (15)
+#: has the output r - d_hat, to this tolerance [K], by at most TARGET_ITERATIONS fixed-point steps.
+TARGET_TOL = 1e-4
+TARGET_ITERATIONS = 20
 #: Analog inputs closer than this to 0 or 1 are snapped to the bound before they reach the modulator.
 INPUT_SNAP = 1e-7
 #: Input applied when no better fallback exists: heater and cooling valve off (:data:`tcu_lib.settings.
@@ -226,6 +258,10 @@ class MPC:
         only the tick is shorter. Default: on when a tick can have several starts (``multi_start`` or
         ``second_guess``) and the process may use two CPUs or more, unless the environment sets
         ``TCU_PARALLEL_STARTS=0`` (as the sweep's workers do: they occupy every CPU already).
+    disturbance : DisturbanceModel, optional
+        Offset-free MPC (module notes): the estimator of :meth:`make_estimator` also estimates an output
+        disturbance :math:`\hat d`, :meth:`step` takes :math:`[\hat x; \hat d]` and solves for
+        :math:`r - \hat d`. None (default): the paper's MPC.
     strict : bool, optional
         Re-raise programming errors from :meth:`step` instead of falling back (:mod:`tcu_lib.events`);
         default the environment's ``TCU_STRICT``.
@@ -270,9 +306,15 @@ class MPC:
                  max_wall_time: float = 2.5,
                  tol: float = 1e-8, r_range: tuple[float, float] | None = None,
                  derivatives: str = "hand", qp_solver: str | None = None, ipopt_options: dict | None = None,
-                 solver: str = "ipopt", parallel_starts: bool | None = None, strict: bool | None = None):
+                 solver: str = "ipopt", parallel_starts: bool | None = None, strict: bool | None = None,
+                 disturbance: DisturbanceModel | None = None):
         self.m = PredictionModel(model)
         self.model = model
+        if disturbance is not None and not isinstance(disturbance, DisturbanceModel):
+            raise ValueError(f"MPC: disturbance must be a DisturbanceModel or None, got {disturbance!r}")
+        self.disturbance = disturbance
+        if disturbance is not None and isinstance(model, LinearModel):
+            KalmanEstimator(model, disturbance=disturbance)  # an undetectable disturbance fails here
         if not isinstance(horizon, int | np.integer) or isinstance(horizon, bool) or horizon < 1:
             raise ValueError(f"MPC: horizon must be an integer >= 1, got {horizon!r}")
         if self.m.kind == "nnarx" and horizon < self.m.N:
@@ -380,9 +422,12 @@ class MPC:
         # seventh of the time; IPOPT only where it fails)
         self._eq_solver = EquilibriumSolver(self.m, self.lam,
                                             nlp_solver="sqp" if solver == "compiled" else "ipopt")
-        self._eq_cache: OrderedDict[float, Equilibrium] = OrderedDict()
+        self._eq_cache: OrderedDict[tuple[float, tuple[float, ...] | None], Equilibrium] = OrderedDict()
         #: the last bounds of the OCP: (hard, equilibrium, lbx, ubx); read, never written, by the solvers
         self._bounds: tuple[bool, Equilibrium, np.ndarray, np.ndarray] | None = None
+        #: upper input bounds of the current solve (None: the model's); lower for an offset-free NNARX whose
+        #: heater delivers less than learnt (its plan is of the heater's effective duty)
+        self._u_top: np.ndarray | None = None
         self.reset()
 
     # -- state of the controller --------------------------------------------------------------------------
@@ -391,6 +436,8 @@ class MPC:
         self._warm: MPCSolution | None = None  # last successful solution: source of the shifted warm start
         self._plan: MPCSolution | None = None  # last successful plan of step(): source of the fallback
         self._plan_age = 0
+        self._plan_gain = 1.0  # offset-free NNARX: the heater gain (1 + kappa) of the last plan
+        self._offset = 0.0  # offset-free MPC: r' - (r - d_hat) of the last tick (the economic offset)
         self.last: MPCSolution | None = None
         #: Set by the simulator during an injected ``solver_failure`` (:mod:`tcu_lib.loop.faults`): the solve
         #: raises as a crashing solver would, and :meth:`step`'s own failure handling runs.
@@ -400,25 +447,44 @@ class MPC:
         self.info: dict[str, float] = {}
 
     def make_estimator(self) -> KalmanEstimator | HistoryEstimator:
-        """The estimator of this MPC's model: :class:`KalmanEstimator` (linear), :class:`HistoryEstimator`."""
-        model = self.model
-        return KalmanEstimator(model) if isinstance(model, LinearModel) else HistoryEstimator(model)
+        """The estimator of this MPC's model: :class:`KalmanEstimator` (linear), :class:`HistoryEstimator`
+        (NNARX); with the disturbance model of an offset-free MPC."""
+        model, d = self.model, self.disturbance
+        if isinstance(model, LinearModel):
+            return KalmanEstimator(model, disturbance=d)
+        return HistoryEstimator(model, disturbance=d)
 
-    def equilibrium(self, r: float) -> Equilibrium:
-        """Eq. (15) for ``r`` (cached per reference value; the last 64 are kept)."""
-        key = float(r)
+    def equilibrium(self, r: float, u_max: Any = None) -> Equilibrium:
+        """Eq. (15) for ``r`` (cached per reference value and input bounds; the last 64 are kept); ``u_max``:
+        lower upper bounds of the inputs (:meth:`EquilibriumSolver.solve`), default the model's."""
+        key = (float(r), None if u_max is None else tuple(float(v) for v in u_max))
         if key in self._eq_cache:
             self._eq_cache.move_to_end(key)
             return self._eq_cache[key]
-        eq = self._eq_solver.solve(key)
+        eq = self._eq_solver.solve(key[0], u_max)
         self._eq_cache[key] = eq
         if len(self._eq_cache) > 64:
             self._eq_cache.popitem(last=False)
         return eq
 
+    def _economic_reference(self, target: float) -> float:
+        """The reference r' whose economic equilibrium (eq. 15) has the output ``target`` (offset-free MPC;
+        module notes): fixed-point steps r' <- r' + (target - y_eq(r')) from the last tick's economic offset,
+        within ``r_range``; ``target`` itself when no r' reaches it."""
+        lo, hi = self.r_range
+        r = min(max(target + self._offset, lo), hi)
+        for _ in range(TARGET_ITERATIONS):
+            gap = target - self.equilibrium(r, self._u_top).y
+            if abs(gap) <= TARGET_TOL:
+                self._offset = r - target
+                return r
+            r = min(max(r + gap, lo), hi)
+        return target
+
     # -- one solve of eq. (16) -----------------------------------------------------------------------------
     def solve(self, x, r: float, *, x_eq: Equilibrium | None = None, terminal: str | None = None,
-              initial: Any = None, rho: float | None = None, cost_weight: float = 1.0) -> MPCSolution:
+              initial: Any = None, rho: float | None = None, cost_weight: float = 1.0,
+              setpoint: float | None = None) -> MPCSolution:
         """Solve eq. (16) from state ``x`` for reference ``r``.
 
         Parameters
@@ -442,6 +508,10 @@ class MPC:
         cost_weight : float
             Factor on the stage cost; 0 with rho = 1 turns eq. (16) into the feasibility problem
             :math:`\\min \\|\\bar x_{N_p} - x^{eq}\\|_1` (used by :func:`largest_feasible_step`).
+        setpoint : float, optional
+            The reference the caller tracks when ``r`` is a shifted one (the offset-free MPC's
+            :math:`r'`): the warm start treats the target as unchanged while the setpoint is. None: the target
+            is unchanged while ``r`` and the equilibrium are.
 
         Returns
         -------
@@ -486,18 +556,19 @@ class MPC:
 
         ocp = self.ocp
         p = ocp.param(x, r, eq.x, rho, cost_weight)
+        top = self._u_top
         if self._bounds is None or self._bounds[0] != hard or self._bounds[1] is not eq:
-            self._bounds = (hard, eq, *ocp.bounds(hard, eq))  # the same on every tick of one target
+            self._bounds = (hard, eq, *ocp.bounds(hard, eq, top))  # the same on every tick of one target
         lbx, ubx = self._bounds[2], self._bounds[3]
         # an attempt: (label, solver, primal guess, multipliers of the bounds and of the constraints or None)
         Attempt = tuple[str, Any, np.ndarray, np.ndarray | None, np.ndarray | None]
 
         def cold() -> Attempt:
-            return "cold", self._solver_cold, ocp.guess(x, np.tile(eq.u, (Np, 1)), eq, hard), None, None
+            return "cold", self._solver_cold, ocp.guess(x, np.tile(eq.u, (Np, 1)), eq, hard, top), None, None
 
         def heading() -> Attempt:
-            U = toward_target(ocp, self.m, x, eq)
-            return "toward_target", self._solver_cold, ocp.guess(x, U, eq, hard), None, None
+            U = toward_target(ocp, self.m, x, eq, top)
+            return "toward_target", self._solver_cold, ocp.guess(x, U, eq, hard, top), None, None
 
         prev = self._warm
         attempts: list[Attempt]
@@ -505,7 +576,11 @@ class MPC:
         target_changed = True
         if (own_starts and prev is not None and prev.terminal == terminal
                 and prev.cost_weight == cost_weight and prev.equilibrium is not None):
-            same_target = (prev.equilibrium is eq or np.array_equal(prev.equilibrium.x, eq.x)) and prev.r == r
+            if setpoint is None:
+                same_target = ((prev.equilibrium is eq or np.array_equal(prev.equilibrium.x, eq.x))
+                               and prev.r == r)
+            else:
+                same_target = prev.setpoint == setpoint
             target_changed = not same_target
             w_s, lx_s, lg_s = ocp.shift(prev, x, eq)
             if same_target and self._solver_warm is not None:
@@ -515,7 +590,7 @@ class MPC:
             if not same_target and self.second_guess:
                 attempts.append(cold())  # after a target change the shifted plan aims at the old target
         elif isinstance(initial, np.ndarray):
-            attempts = [("given", self._solver_cold, ocp.guess(x, initial, eq, hard), None, None)]
+            attempts = [("given", self._solver_cold, ocp.guess(x, initial, eq, hard, top), None, None)]
         else:
             attempts = [cold()]
 
@@ -581,6 +656,7 @@ class MPC:
         assert best is not None  # the first attempt always runs
         best.iterations, best.n_solves = total_iter, n_solves
         best.starts, best.reached_by = tuple(tried), tuple(reached)
+        best.setpoint = math.nan if setpoint is None else float(setpoint)
         best.solve_time = time.perf_counter() - t0
         self._warm = best if best.success else None  # a failure leaves no stale warm start behind
         self.last = best
@@ -681,7 +757,25 @@ class MPC:
                     events.append(f"reference_out_of_range: r = {r:g} outside [{lo:g}, {hi:g}], clipped to "
                                   f"{rc:g}")
                     r = rc
-                eq = self.equilibrium(r)
+                setpoint, heat_gain = None, 1.0
+                if self.disturbance is not None:
+                    # offset-free: x = [x_hat; d_hat] (module notes): the linear model's d_hat is an output
+                    # offset (g(x) tracks r - d_hat), the NNARX's a shift of the heater's duty
+                    x = np.asarray(x, dtype=float).reshape(-1)
+                    if x.shape != (self.m.nx + 1,):
+                        raise ValueError(f"MPC.step: an offset-free MPC takes [x; d] of shape "
+                                         f"({self.m.nx + 1},) from its estimator, got {x.shape}")
+                    setpoint, d = r, float(x[-1])
+                    x = x[:-1]
+                    if self.m.kind == "linear":
+                        target = r - d
+                    else:
+                        # the plan is of the heater's effective duty (1 + kappa) u_heat <= 1 + kappa (and
+                        # <= 1, the network's training range)
+                        target, heat_gain = r, 1.0 + d
+                        self._u_top = np.array([min(1.0, heat_gain), 1.0])
+                    r = self._economic_reference(min(max(target, lo), hi))
+                eq = self.equilibrium(r, self._u_top)
                 if not eq.reachable:
                     events.append(f"unreachable_reference: r = {r:g}; targeting the least-cost steady state "
                                   f"y_eq = {eq.y:.2f} (closest steady output {eq.gap:.2f} K away)")
@@ -689,10 +783,11 @@ class MPC:
                             reachable=float(eq.reachable))
                 if self.solver_fault:
                     raise RuntimeError("injected solver failure (fault)")
-                sol = self.solve(x, r, x_eq=eq)
+                sol = self.solve(x, r, x_eq=eq, setpoint=setpoint)
                 if sol.success:
-                    u = sol.u0
-                    self._plan, self._plan_age = sol, 0
+                    # an offset-free NNARX plans the heater's effective duty: the unit gets u / (1 + kappa)
+                    u = sol.u0 / np.array([heat_gain, 1.0]) if heat_gain != 1.0 else sol.u0
+                    self._plan, self._plan_age, self._plan_gain = sol, 0, heat_gain
                     if sol.defect:
                         events.append(f"terminal_defect: kept a plan {sol.terminal_violation:.3g} K short of "
                                       f"the target although start(s) {', '.join(sol.reached_by)} reached it")
@@ -745,6 +840,6 @@ class MPC:
         plan = self._plan
         if plan is not None and self._plan_age < self.horizon:
             events.append(f"fallback: input {self._plan_age} of the last successful plan")
-            return plan.u_plan[self._plan_age], Fallback.PLAN
+            return plan.u_plan[self._plan_age] / np.array([self._plan_gain, 1.0]), Fallback.PLAN
         events.append(f"fallback: safe input {SAFE_INPUT}")
         return np.array(SAFE_INPUT), Fallback.SAFE_INPUT

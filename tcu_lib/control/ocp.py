@@ -175,12 +175,18 @@ class OCP:
     def param(self, x0, r, x_eq, rho, w_cost) -> np.ndarray:
         return np.concatenate([x0, [r], x_eq, [rho, w_cost]])
 
-    def bounds(self, hard: bool, eq: Equilibrium) -> tuple[np.ndarray, np.ndarray]:
+    def bounds(self, hard: bool, eq: Equilibrium, u_max: np.ndarray | None = None
+               ) -> tuple[np.ndarray, np.ndarray]:
+        """Bounds of the decision variables: (16d) for the inputs (upper bounds ``u_max``, default the
+        model's :attr:`PredictionModel.u_max`; an offset-free NNARX plans its heater's effective duty, whose
+        top is lower when the heater is weaker than learnt), the terminal inputs fixed at :math:`u^{eq}`
+        (lifted NNARX), the slacks at 0 (hard) or above it (soft)."""
         V = self.V
         lbx = np.full(V.n, -np.inf)
         ubx = np.full(V.n, np.inf)
+        top = self.m.u_max if u_max is None else np.minimum(self.m.u_max, u_max)
         # (16d): u in [0, 1]^2; an absent input (u_max = 0) in [0, 0]
-        lo, hi = np.zeros((2, self.Np)), np.repeat(self.m.u_max[:, None], self.Np, axis=1)
+        lo, hi = np.zeros((2, self.Np)), np.repeat(top[:, None], self.Np, axis=1)
         if self.lifted:
             # input entries of x_Np = x_eq: the last N inputs equal u_eq (bounds lb = ub)
             lo[:, self.Np - self.m.N:] = hi[:, self.Np - self.m.N:] = eq.u[:, None]
@@ -196,9 +202,12 @@ class OCP:
             return self.fast_outputs(x0, U)
         return np.array(self.outputs(self.rollout(x0, np.asarray(U, dtype=float).T))).ravel()
 
-    def guess(self, x0: np.ndarray, U: np.ndarray, eq: Equilibrium, hard: bool) -> np.ndarray:
-        """Primal guess from an input plan U (Np, 2): the model's rollout from x0 fills the states/outputs."""
-        U = np.clip(np.asarray(U, dtype=float), 0.0, self.m.u_max).copy()
+    def guess(self, x0: np.ndarray, U: np.ndarray, eq: Equilibrium, hard: bool,
+              u_max: np.ndarray | None = None) -> np.ndarray:
+        """Primal guess from an input plan U (Np, 2), clipped into the input bounds (``u_max`` as for
+        :meth:`bounds`): the model's rollout from x0 fills the states/outputs."""
+        top = self.m.u_max if u_max is None else np.minimum(self.m.u_max, u_max)
+        U = np.clip(np.asarray(U, dtype=float), 0.0, top).copy()
         if self.lifted:
             U[self.Np - self.m.N:] = eq.u  # the fixed terminal inputs
         if self.lifted and self.fast_outputs is not None:

@@ -66,6 +66,10 @@ class MPCSolution:
         Every initial guess IPOPT was started from in this call, in order.
     reached_by : tuple of str
         The starts whose solution met the terminal equality (violation <= :data:`TERMINAL_TOL`).
+    setpoint : float
+        The reference the caller tracks, when it differs from ``r``: an offset-free MPC solves for
+        :math:`r - \hat d` and its setpoint is r (:meth:`MPC.step`); NaN otherwise. The next solve treats the
+        target as unchanged while the setpoint is.
     """
 
     u0: np.ndarray
@@ -90,6 +94,7 @@ class MPCSolution:
     cost_weight: float = 1.0
     starts: tuple[str, ...] = ()
     reached_by: tuple[str, ...] = ()
+    setpoint: float = math.nan
     w: np.ndarray | None = field(default=None, repr=False)  # primal solution (for the warm start)
     lam_x: np.ndarray | None = field(default=None, repr=False)
     lam_g: np.ndarray | None = field(default=None, repr=False)

@@ -36,9 +36,11 @@ FULL_HEAT = np.array([1.0, 0.0])
 FULL_COOL = np.array([0.0, 1.0])
 
 
-def toward_target(ocp: OCP, m: PredictionModel, x: np.ndarray, eq: Equilibrium) -> np.ndarray:
+def toward_target(ocp: OCP, m: PredictionModel, x: np.ndarray, eq: Equilibrium,
+                  u_max: np.ndarray | None = None) -> np.ndarray:
     """Input plan (Np, 2): full power toward :math:`y^{eq}` until the model's rollout from ``x`` reaches it,
-    then :math:`u^{eq}` (full heating when the target lies above the current output, else full cooling).
+    then :math:`u^{eq}` (full heating when the target lies above the current output, else full cooling;
+    full is the upper bound ``u_max``, default the model's).
 
     Examples
     --------
@@ -55,7 +57,8 @@ def toward_target(ocp: OCP, m: PredictionModel, x: np.ndarray, eq: Equilibrium) 
     Np = ocp.Np
     up = eq.y >= m.y_of(x)
     # full power toward the target, within the model's input bounds (an absent cooler stays at 0)
-    U = np.tile(np.minimum(FULL_HEAT if up else FULL_COOL, m.u_max), (Np, 1))
+    top = m.u_max if u_max is None else np.minimum(m.u_max, u_max)
+    U = np.tile(np.minimum(FULL_HEAT if up else FULL_COOL, top), (Np, 1))
     # y_1 .. y_Np of the model under full power
     y = ocp.predict_outputs(x, U)
     reached = np.flatnonzero((y - eq.y) >= 0) if up else np.flatnonzero((y - eq.y) <= 0)

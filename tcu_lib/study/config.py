@@ -27,7 +27,7 @@ from typing import Any
 import numpy as np
 import pandas as pd
 
-from ..control import MPC
+from ..control import MPC, DisturbanceModel
 from ..control.mpc import SOLVERS
 from ..control.qp import QP_SOLVERS
 from ..data.dataset import unit_params
@@ -46,9 +46,10 @@ from . import metrics
 #: Version of the configuration's JSON form; part of every key, raised when a field changes meaning
 #: (2: the ``solver`` field).
 SCHEMA = 2
-#: Controllers a configuration can name (the rows of Table 1). The linear MPC rows differ only in the noise
-#: model of their Kalman filter, which is part of the model file (``linear.json`` / ``linear_deployed.json``).
-CONTROLLERS = ex.CONTROLLERS
+#: Controllers a configuration can name (the rows of Table 1 and the offset-free MPCs). The linear MPC rows
+#: differ only in the noise model of their Kalman filter, which is part of the model file (``linear.json`` /
+#: ``linear_deployed.json``); an offset-free row adds the disturbance model of :mod:`tcu_lib.control.mpc`.
+CONTROLLERS = ex.ALL_CONTROLLERS
 #: Reference profiles by name: the study's 56-minute profile of :func:`~tcu_lib.study.experiments.
 #: experiment_profile` and random steps of a given size range (:func:`~tcu_lib.loop.references.
 #: random_step_sizes`).
@@ -61,7 +62,9 @@ CONTROLLER_SOLVERS = {"PI": ("",), "NN-MPC": SOLVERS, "linear": ("ipopt", *QP_SO
 
 def solver_kind(controller: str) -> str:
     """The key of :data:`CONTROLLER_SOLVERS` for a controller of :data:`CONTROLLERS`."""
-    return controller if controller in ("PI", "NN-MPC") else "linear"
+    if controller in ("PI", "NN-MPC", ex.NNARX_OF):
+        return "NN-MPC" if controller == ex.NNARX_OF else controller
+    return "linear"
 
 
 @dataclass(frozen=True)
@@ -256,16 +259,17 @@ def make_controller(config: ExperimentConfig, model_text: str = "") -> Controlle
         cooler = unit_params(config.variant, dict(config.overrides)).cooler
         return PIController(Kp=config.Kp, Ki=config.Ki, cooler=cooler)
     model = _model_from_text(config.model, model_text)
-    linear = config.controller in (ex.LINEAR_MLE, ex.LINEAR_ALS)
+    linear = config.controller in (ex.LINEAR_MLE, ex.LINEAR_ALS, ex.LINEAR_ALS_OF)
     if linear != isinstance(model, LinearModel):
         raise ValueError(f"run_config: controller {config.controller!r} needs "
                          f"{'a linear model' if linear else 'an NNARX'}, model {config.model[:12]} is a "
                          f"{type(model).__name__}")
     assert config.solver is not None  # __post_init__ resolves None to the controller's default
+    disturbance = DisturbanceModel() if config.controller in ex.OFFSET_FREE else None
     if linear:
         qp = None if config.solver == "ipopt" else config.solver
-        return MPC(model, horizon=config.horizon, lam=config.lam, qp_solver=qp)
-    return MPC(model, horizon=config.horizon, lam=config.lam, solver=config.solver)
+        return MPC(model, horizon=config.horizon, lam=config.lam, qp_solver=qp, disturbance=disturbance)
+    return MPC(model, horizon=config.horizon, lam=config.lam, solver=config.solver, disturbance=disturbance)
 
 
 def run_config(config: ExperimentConfig, model_text: str = "") -> tuple[dict[str, Any], pd.DataFrame]:

@@ -19,7 +19,8 @@ from collections.abc import Callable
 import numpy as np
 import pandas as pd
 
-from ..control import MPC
+from ..control import MPC, DisturbanceModel
+from ..control.estimators import detectable
 from ..loop.monitor import LinearPredictor, MonitorLimits, PlausibilityMonitor
 from ..loop.pi import PIController
 from ..loop.references import Steps
@@ -40,6 +41,14 @@ LINEAR_MLE = "Linear MPC, MLE noise model"
 LINEAR_ALS = "Linear MPC, deployed"
 #: Controllers of Table 1, the paper's three in its order, the deployed linear MPC after its reference row.
 CONTROLLERS = ("PI", LINEAR_MLE, LINEAR_ALS, "NN-MPC")
+#: The offset-free MPCs (beyond the paper; :mod:`tcu_lib.control.mpc`, module notes): the deployed linear MPC
+#: and the NN-MPC with an integrating disturbance in the estimator and the target calculation. Rows of their
+#: own beside the paper's, never in place of them.
+LINEAR_ALS_OF = "Linear MPC, deployed, offset-free"
+NNARX_OF = "NN-MPC, offset-free"
+OFFSET_FREE = (LINEAR_ALS_OF, NNARX_OF)
+#: Every controller a study can run: Table 1's rows and the offset-free ones.
+ALL_CONTROLLERS = (*CONTROLLERS, *OFFSET_FREE)
 
 
 def experiment_profile(quick: bool = False) -> Steps:
@@ -57,8 +66,8 @@ def experiment_profile(quick: bool = False) -> Steps:
 
 
 def controller_factories(linear: LinearModel, nnarx: NNARX, Kp: float, Ki: float, horizon: int = HORIZON,
-                         lam: float = LAMBDA, deployed: LinearModel | None = None, cooler: bool = True
-                         ) -> dict[str, Callable[[], Controller]]:
+                         lam: float = LAMBDA, deployed: LinearModel | None = None, cooler: bool = True,
+                         offset_free: bool = False) -> dict[str, Callable[[], Controller]]:
     """One function per controller of the comparison that builds it fresh (the PI of data collection and
     the MPC with either model); a study builds only the controllers it runs.
 
@@ -67,7 +76,9 @@ def controller_factories(linear: LinearModel, nnarx: NNARX, Kp: float, Ki: float
     and the ALS noise model; with ``deployed_structure="paper"`` in notebook 02 the same dynamics as
     ``linear``, so that the two linear MPCs differ only in their Kalman filter). Without it the comparison
     has the paper's three rows. ``cooler=False`` (a heater-only unit) makes the PI heat only; the MPCs keep
-    an actuator whose model gain is 0 at 0.
+    an actuator whose model gain is 0 at 0. ``offset_free=True`` adds the rows of :data:`OFFSET_FREE` after
+    them (the deployed linear one only where its model supports it, :func:`~tcu_lib.control.estimators.
+    detectable`: with the heat-loss term).
     """
     out: dict[str, Callable[[], Controller]] = {
         "PI": lambda: PIController(Kp=Kp, Ki=Ki, cooler=cooler),
@@ -75,15 +86,21 @@ def controller_factories(linear: LinearModel, nnarx: NNARX, Kp: float, Ki: float
     if deployed is not None:
         out[LINEAR_ALS] = lambda: MPC(deployed, horizon=horizon, lam=lam)
     out["NN-MPC"] = lambda: MPC(nnarx, horizon=horizon, lam=lam)
+    if offset_free:
+        if deployed is not None and detectable(deployed):
+            out[LINEAR_ALS_OF] = lambda: MPC(deployed, horizon=horizon, lam=lam,
+                                             disturbance=DisturbanceModel())
+        out[NNARX_OF] = lambda: MPC(nnarx, horizon=horizon, lam=lam, disturbance=DisturbanceModel())
     return out
 
 
 def make_controllers(linear: LinearModel, nnarx: NNARX, Kp: float, Ki: float, horizon: int = HORIZON,
                      lam: float = LAMBDA, deployed: LinearModel | None = None,
-                     cooler: bool = True) -> dict[str, Controller]:
+                     cooler: bool = True, offset_free: bool = False) -> dict[str, Controller]:
     """Fresh controllers of the comparison (all of :func:`controller_factories`, built now)."""
     return {name: make() for name, make in controller_factories(
-        linear, nnarx, Kp, Ki, horizon=horizon, lam=lam, deployed=deployed, cooler=cooler).items()}
+        linear, nnarx, Kp, Ki, horizon=horizon, lam=lam, deployed=deployed, cooler=cooler,
+        offset_free=offset_free).items()}
 
 
 def make_monitor(model: LinearModel, limits: MonitorLimits | None = None) -> PlausibilityMonitor:
@@ -162,6 +179,25 @@ def solver_table(logs: dict[str, pd.DataFrame], budget_s: float = BUDGET_S) -> p
 
 
 
+def plateau_offsets(logs: dict[str, pd.DataFrame], profile: Steps, window_s: float = 120.0) -> pd.DataFrame:
+    """Where each controller ends each plateau of ``profile``: the mean of :math:`T^{feed} - r` over the last
+    ``window_s`` seconds of every level, measured (``offset``, what the controller can act on) and true
+    (``offset_true``, the true feed temperature, which also carries the sensor's calibration bias).
+
+    Returns one row per controller and plateau: ``controller``, ``plateau`` (0, 1, ...), ``level`` [degC],
+    ``end_min`` [min], ``offset``, ``offset_true`` [K].
+    """
+    ends = [*profile.times[1:], profile.duration]
+    rows = []
+    for name, log in logs.items():
+        for i, (level, end) in enumerate(zip(profile.levels, ends, strict=True)):
+            w = log[(log.t >= end - window_s) & (log.t < end)]
+            rows.append({"controller": name, "plateau": i, "level": float(level), "end_min": end / 60.0,
+                         "offset": float((w.T_feed - w.r).mean()),
+                         "offset_true": float((w.T_feed_true - w.r).mean())})
+    return pd.DataFrame(rows)
+
+
 def delay_study(nnarx: NNARX, profile: Steps, seed: int, delays=(0, 1, 3), t0_min: float = COST_WINDOW_MIN[0],
                 t_end_min: float = COST_WINDOW_MIN[1], horizon: int = HORIZON, lam: float = LAMBDA,
                 **kwargs) -> pd.DataFrame:
@@ -176,7 +212,7 @@ def delay_study(nnarx: NNARX, profile: Steps, seed: int, delays=(0, 1, 3), t0_mi
 def seed_study(linear: LinearModel, nnarx: NNARX, Kp: float, Ki: float, profile: Steps, seeds,
                t0_min: float = COST_WINDOW_MIN[0], t_end_min: float = COST_WINDOW_MIN[1],
                horizon: int = HORIZON, lam: float = LAMBDA, deployed: LinearModel | None = None,
-               cooler: bool = True, **kwargs) -> pd.DataFrame:
+               cooler: bool = True, offset_free: bool = False, **kwargs) -> pd.DataFrame:
     """Costs of every controller on plants with several seeds (noise, drift, calibration bias).
 
     Returns one row per (seed, controller) with the costs, ``alarms`` (:func:`alarm_rows`; pass ``monitor=``
@@ -186,7 +222,7 @@ def seed_study(linear: LinearModel, nnarx: NNARX, Kp: float, Ki: float, profile:
     rows = []
     for s in seeds:
         controllers = make_controllers(linear, nnarx, Kp, Ki, horizon=horizon, lam=lam, deployed=deployed,
-                                       cooler=cooler)
+                                       cooler=cooler, offset_free=offset_free)
         for name, log in run_all(controllers, profile, int(s), **kwargs).items():
             rows.append({"seed": int(s), "controller": name,
                          **metrics.costs(log, lam=lam, t0_min=t0_min, t_end_min=t_end_min),
