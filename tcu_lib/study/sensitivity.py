@@ -20,6 +20,7 @@ A row that changes the unit (variant, sensor noise) or the NNARX seed uses model
 from __future__ import annotations
 
 import dataclasses
+import json
 import math
 from collections.abc import Mapping, Sequence
 from dataclasses import dataclass, field
@@ -32,11 +33,13 @@ from ..settings import LAMBDA
 from . import experiments as ex
 from .config import ExperimentConfig, Profile, model_hash, solver_kind
 from .identify import Condition
+from .stats import METHOD, adjust_family, holm, paired_differences, summarize_paired
 
 #: The paper's PI costs (Table 1): its tracking/energy ratio implies the size of its steps.
 PAPER_PI = {"tracking": 5.30, "energy": 4.48}
-#: A PI tuned like the paper's, which overshoots: Kp 0.15 1/K, Ki 0.01 1/(K s) overshoots 2.1 K on average
-#: after the study profile's steps (ours, Kp 0.4, Ki 0.002: 0.3 K), measured on plant seed 7.
+#: A PI tuned like the paper's, which overshoots: Kp 0.15 1/K, Ki 0.01 1/(K s) overshoots about 2 K on average
+#: after the study profile's steps (its row's label), ours (notebook 01's gains) a few tenths of a kelvin, on
+#: plant seed 7 (tests/test_prose.py measures both).
 PI_OVERSHOOT = (0.15, 0.01)
 #: Step sizes of the map's columns [K] (the implied one is added by :func:`implied_step_size`).
 STEP_SIZES = {"4-5 K": (4.0, 5.0), "8-20 K": (8.0, 20.0)}
@@ -63,6 +66,7 @@ class Row:
     condition: Condition = field(default_factory=Condition)
     delay_s: int | None = None
     pi: tuple[float, float] | None = None  # PI gains (Kp, Ki); None: the condition's data-collection PI
+    controller: str = "NN-MPC"  # the MPC compared with the PI (the offset-free row: ex.NNARX_OF)
 
     @property
     def label(self) -> str:
@@ -75,8 +79,9 @@ PLANT_ROWS = {"water": "water", "oil": "oil", "long_circuit": "long circuit"}
 
 def rows(base: Condition | None = None, quick: bool = False) -> list[Row]:
     """The verdict map's rows: ``base`` (default: the water unit of notebook 01's defaults) and the rows that
-    change one thing of it. Quick (``make test``): the baseline and one row of each kind of change (the
-    controller, the unit, the model)."""
+    change one thing of it, the offset-free NN-MPC among them (beyond the paper; a row of its own). Quick
+    (``make test``): the baseline and one row of each kind of change (the controller's timing, the unit, the
+    controller)."""
     base = base or Condition(quick=quick)
 
     def cond(**kw) -> Condition:
@@ -85,10 +90,11 @@ def rows(base: Condition | None = None, quick: bool = False) -> list[Row]:
         return dataclasses.replace(base, **kw)
 
     noisy = Row("sensor noise", "0.15 K", cond(overrides=(("sigma_y", 0.15),)))
+    offset_free = Row("NN-MPC", "offset-free", base, controller=ex.NNARX_OF)
     if quick:
-        return [Row("baseline", "", base), Row("MPC delay", "0 s", base, delay_s=0), noisy]
+        return [Row("baseline", "", base), Row("MPC delay", "0 s", base, delay_s=0), noisy, offset_free]
     return [Row("baseline", "", base), Row("MPC delay", "0 s", base, delay_s=0),
-            Row("MPC delay", "3 s", base, delay_s=3), noisy,
+            Row("MPC delay", "3 s", base, delay_s=3), noisy, offset_free,
             Row("PI tuning", "overshooting 2 K", base, pi=PI_OVERSHOOT),
             *[Row("plant", label, cond(variant=v)) for v, label in PLANT_ROWS.items() if v != base.variant],
             *[Row("NNARX seed", str(k), cond(nnarx_seed=k)) for k in (1, 2, 3) if k != base.nnarx_seed]]
@@ -104,8 +110,11 @@ class ModelSet:
     solvers: dict[str, str] = field(default_factory=lambda: dict(SWEEP_SOLVERS))
 
     def add(self, condition: Condition, files: Mapping[str, Any]) -> None:
-        """Register ``files`` (``linear``, ``deployed``, ``nnarx`` texts and the PI gains ``Kp``, ``Ki``)."""
+        """Register ``files`` (``linear``, ``deployed``, ``nnarx`` texts and the PI gains ``Kp``, ``Ki``);
+        ``entry["offset_free_linear"]`` says whether the deployed model supports the offset-free linear MPC
+        (the heat-loss term, :func:`~tcu_lib.control.estimators.detectable`)."""
         entry: dict[str, Any] = {"Kp": float(files["Kp"]), "Ki": float(files["Ki"])}
+        entry["offset_free_linear"] = "loss" in json.loads(files["deployed"])
         for role in ("linear", "deployed", "nnarx"):
             h = model_hash(files[role])
             self.texts[h] = files[role]
@@ -114,7 +123,8 @@ class ModelSet:
 
 
 def _mpc(controller: str, models: ModelSet, entry: Mapping[str, Any], **kw) -> ExperimentConfig:
-    role = {"NN-MPC": "nnarx", ex.LINEAR_MLE: "linear", ex.LINEAR_ALS: "deployed"}[controller]
+    role = {"NN-MPC": "nnarx", ex.NNARX_OF: "nnarx", ex.LINEAR_MLE: "linear", ex.LINEAR_ALS: "deployed",
+            ex.LINEAR_ALS_OF: "deployed"}[controller]
     solver = models.solvers[solver_kind(controller)]
     return ExperimentConfig(controller, model=entry[role], solver=solver, **kw)
 
@@ -123,15 +133,23 @@ def _plant(condition: Condition) -> dict[str, Any]:
     return {"variant": condition.variant, "overrides": condition.overrides}
 
 
+def table1_mpcs(entry: Mapping[str, Any]) -> tuple[str, ...]:
+    """The MPC rows of Table 1 over seeds: the paper's and the deployed, then the offset-free ones (the
+    linear one where the deployed model has the heat-loss term)."""
+    extra = tuple(c for c in ex.OFFSET_FREE if c != ex.LINEAR_ALS_OF or entry["offset_free_linear"])
+    return (*ex.CONTROLLERS[1:], *extra)
+
+
 def table1_configs(models: ModelSet, baseline: Condition, seeds: Sequence[int], profile: Profile
                    ) -> list[ExperimentConfig]:
-    """Every controller of Table 1 on ``profile`` for each plant seed (the baseline's models)."""
+    """Every controller of Table 1 (and the offset-free MPCs) on ``profile`` for each plant seed (the
+    baseline's models)."""
     e = models.hashes[baseline]
     out = []
     for s in seeds:
         out.append(ExperimentConfig("PI", Kp=e["Kp"], Ki=e["Ki"], profile=profile, seed=s,
                                     **_plant(baseline)))
-        out += [_mpc(c, models, e, profile=profile, seed=s, **_plant(baseline)) for c in ex.CONTROLLERS[1:]]
+        out += [_mpc(c, models, e, profile=profile, seed=s, **_plant(baseline)) for c in table1_mpcs(e)]
     return out
 
 
@@ -143,7 +161,8 @@ def step_profile(sizes: tuple[float, float], seed: int, base: Profile = MAP_PROF
 
 def map_configs(models: ModelSet, map_rows: Sequence[Row], step_sizes: Mapping[str, tuple[float, float]],
                 seeds: Sequence[int], base: Profile = MAP_PROFILE) -> list[ExperimentConfig]:
-    """PI and NN-MPC for every (row, step size, seed) cell; equal runs of several cells run once."""
+    """PI and the row's MPC (the NN-MPC, or its offset-free form) for every (row, step size, seed) cell;
+    equal runs of several cells run once."""
     out = []
     for row in map_rows:
         e = models.hashes[row.condition]
@@ -152,7 +171,7 @@ def map_configs(models: ModelSet, map_rows: Sequence[Row], step_sizes: Mapping[s
             for s in seeds:
                 p = step_profile(sizes, s, base)
                 out.append(ExperimentConfig("PI", Kp=Kp, Ki=Ki, profile=p, seed=s, **_plant(row.condition)))
-                out.append(_mpc("NN-MPC", models, e, profile=p, seed=s, delay_s=row.delay_s,
+                out.append(_mpc(row.controller, models, e, profile=p, seed=s, delay_s=row.delay_s,
                                 **_plant(row.condition)))
     return out
 
@@ -212,12 +231,27 @@ def select(table: pd.DataFrame, configs: Sequence[ExperimentConfig]) -> pd.DataF
     return t.loc[list(dict.fromkeys(keys))].reset_index()
 
 
-def map_table(table: pd.DataFrame, models: ModelSet, map_rows: Sequence[Row],
-              step_sizes: Mapping[str, tuple[float, float]], seeds: Sequence[int], rng: np.random.Generator,
-              base: Profile = MAP_PROFILE, confidence: float = 0.95) -> pd.DataFrame:
-    """NN-MPC total minus PI total per cell, with its bootstrap interval and the share of seeds won."""
-    from .stats import summarize_paired
+def verdict(mean: float, significant: bool) -> str:
+    """``"cheaper"``, ``"dearer"`` (the NN-MPC's total against the PI's, with an interval that excludes 0) or
+    ``"undecided"``."""
+    if not significant:
+        return "undecided"
+    return "cheaper" if mean < 0 else "dearer"
 
+
+def map_table(table: pd.DataFrame, models: ModelSet, map_rows: Sequence[Row],
+              step_sizes: Mapping[str, tuple[float, float]], seeds: Sequence[int], *, method: str = METHOD,
+              rng: np.random.Generator | None = None, base: Profile = MAP_PROFILE, confidence: float = 0.95
+              ) -> pd.DataFrame:
+    """The row's MPC total minus PI total per cell, with its interval (``method``,
+    :mod:`tcu_lib.study.stats`), p-value, the share of seeds won, the verdict of the cell and the verdict
+    after Holm's adjustment over all cells of the map (the family).
+
+    Returns one row per cell in the map's order: ``row``, ``factor``, ``level``, ``steps``, ``controller``,
+    ``n``, ``total mean``, ``total - PI``, ``ci_low``, ``ci_high``, ``p_value``, ``wins``, ``significant``,
+    ``p_holm``, ``significant_holm``, ``verdict``, ``verdict_holm`` (the adjusted columns NaN / False / ""
+    for the percentile bootstrap, which has no p-value).
+    """
     parts = []
     for row in map_rows:
         for size, sizes in step_sizes.items():
@@ -225,12 +259,65 @@ def map_table(table: pd.DataFrame, models: ModelSet, map_rows: Sequence[Row],
             t = select(table, cells).assign(row=row.label, factor=row.factor, level=row.level, steps=size)
             parts.append(t)
     long = pd.concat(parts, ignore_index=True)
-    s = summarize_paired(long, "total", rng=rng, by=("row", "steps"), confidence=confidence)
-    s = s[s.controller == "NN-MPC"].drop(columns="controller")
+    s = summarize_paired(long, "total", method=method, rng=rng, by=("row", "steps"), confidence=confidence)
+    mpc = {r.label: r.controller for r in map_rows}
+    s = s[s.controller == s["row"].map(mpc)]
+    rows_of = {r.label: r for r in map_rows}
+    s = s.assign(factor=[rows_of[r].factor for r in s["row"]], level=[rows_of[r].level for r in s["row"]])
     order = {r.label: i for i, r in enumerate(map_rows)}
     cols = {size: i for i, size in enumerate(step_sizes)}
-    return (s.assign(_r=s["row"].map(order), _c=s["steps"].map(cols)).sort_values(["_r", "_c"])
-            .drop(columns=["_r", "_c"]).reset_index(drop=True))
+    s = (s.assign(_r=s["row"].map(order), _c=s["steps"].map(cols)).sort_values(["_r", "_c"])
+         .drop(columns=["_r", "_c"]).reset_index(drop=True))
+    if method == "percentile":
+        s = s.assign(p_holm=np.nan, significant_holm=False)
+    else:
+        s = adjust_family(s, alpha=1.0 - confidence)
+    s["verdict"] = [verdict(m, g) for m, g in zip(s["total - PI"], s["significant"], strict=True)]
+    s["verdict_holm"] = ["" if method == "percentile" else verdict(m, g)
+                         for m, g in zip(s["total - PI"], s["significant_holm"], strict=True)]
+    first = ["row", "factor", "level", "steps", "controller"]
+    return s[first + [c for c in s.columns if c not in first]]
+
+
+def map_differences(study: Study) -> pd.DataFrame:
+    """The seed-paired differences of every cell of the map (the row's MPC total minus the PI's), one row per
+    cell and seed: ``row``, ``steps``, ``seed``, ``difference``."""
+    parts = []
+    for row in study.map_rows:
+        for size, sizes in study.step_sizes.items():
+            cells = map_configs(study.models, [row], {size: sizes}, study.map_seeds, study.map_profile)
+            parts.append(select(study.table, cells).assign(row=row.label, steps=size))
+    d = paired_differences(pd.concat(parts, ignore_index=True), "total", by=("row", "steps"))
+    return d[d.controller != "PI"].drop(columns="controller").reset_index(drop=True)
+
+
+def verdict_changes(study: Study, *, confidence: float = 0.95, boot_seed: int = 0,
+                    old_seeds: int = 4) -> pd.DataFrame:
+    """Each cell's verdict under the study's earlier method and under the current one, and on the reference
+    grid: what the interval, the seeds and the family correction each changed.
+
+    Columns (one row per cell of the map): ``row``, ``steps``; ``old`` (the first ``old_seeds`` plant seeds
+    with the percentile bootstrap, as the map was read before: seeds from ``study.map_seeds[0]`` on, the
+    bootstrap seeded with ``boot_seed``), ``interval, old seeds`` (the same seeds, the study's interval),
+    ``cell`` and ``holm`` (the study's seeds, the study's interval, per cell and adjusted); and where the
+    study has a reference grid (``study.reference_seeds``): ``reference cell``, ``reference holm`` and
+    ``agrees`` (the map's adjusted verdict equals the reference grid's) and ``agrees per cell``.
+    """
+    def mt(seeds, method):
+        return map_table(study.table, study.models, study.map_rows, study.step_sizes, seeds, method=method,
+                         rng=np.random.default_rng(boot_seed), base=study.map_profile, confidence=confidence)
+
+    old = list(study.map_seeds[:min(old_seeds, len(study.map_seeds))])
+    main = mt(study.map_seeds, METHOD)
+    out = main[["row", "steps"]].assign(old=mt(old, "percentile")["verdict"], **{
+        "interval, old seeds": mt(old, METHOD)["verdict"], "cell": main["verdict"],
+        "holm": main["verdict_holm"]})
+    if study.reference_seeds:
+        ref = mt(study.reference_seeds, METHOD)
+        out = out.assign(**{"reference cell": ref["verdict"], "reference holm": ref["verdict_holm"]})
+        out["agrees"] = out["holm"] == out["reference holm"]
+        out["agrees per cell"] = out["cell"] == out["reference cell"]
+    return out
 
 
 def lam_label(lam: float) -> str:
@@ -253,19 +340,24 @@ class Study:
     map_profile: Profile
     map_seeds: list[int]
     timing: dict[str, float]
+    #: plant seeds of the reference grid (the map's cells with more seeds, to check the map's verdicts);
+    #: empty: none
+    reference_seeds: list[int] = field(default_factory=list)
 
 
 def run(client, cache_dir, base: Condition, base_files: Mapping[str, Any], *, seeds: Sequence[int],
-        map_seeds: Sequence[int], front_seeds: Sequence[int], progress: bool = True,
-        solvers: Mapping[str, str] | None = None) -> Study:
+        map_seeds: Sequence[int], front_seeds: Sequence[int], reference_seeds: Sequence[int] = (),
+        progress: bool = True, solvers: Mapping[str, str] | None = None) -> Study:
     """The whole sweep of notebook 07 on ``client``, cached under ``cache_dir``.
 
     ``base``: the unit of the study's data set; ``base_files``: its model texts (notebooks 02, 03) and PI
     gains (quick: ``base.quick``, with the map's short profiles and fewer rows and lambdas); ``solvers``:
-    the MPCs' solvers (default :data:`SWEEP_SOLVERS`; keys ``"NN-MPC"`` and ``"linear"``). Three phases: the
-    models of every other condition; Table 1, the front and the map's fixed step sizes; the map's column at
-    the implied step size (known only once the PI has run at the fixed sizes). Any failed run raises at the
-    end of its phase, with the list of failures.
+    the MPCs' solvers (default :data:`SWEEP_SOLVERS`; keys ``"NN-MPC"`` and ``"linear"``);
+    ``reference_seeds``: the plant seeds of a reference grid of the map's cells (the map's seeds and more; its
+    runs share the map's). Three phases: the models of every other condition; Table 1, the front and the
+    map's fixed step sizes (and the reference grid's); the map's column at the implied step size (known only
+    once the PI has run at the fixed sizes, on the map's seeds). Any failed run raises at the end of its
+    phase, with the list of failures.
     """
     import time
 
@@ -291,21 +383,26 @@ def run(client, cache_dir, base: Condition, base_files: Mapping[str, Any], *, se
     table1 = table1_configs(models, base, seeds, profile)
     front = front_configs(models, base, front_seeds, profile, (10.0, LAMBDA) if quick else FRONT_LAMBDAS)
     fixed = map_configs(models, map_rows, sizes, map_seeds, _map_profile(quick))
-    first = sweep.run_sweep(table1 + front + fixed, models.texts, cache_dir, client, progress=progress)
+    reference = [s for s in reference_seeds if s not in set(map_seeds)]
+    fixed_ref = map_configs(models, map_rows, sizes, reference, _map_profile(quick)) if reference else []
+    first = sweep.run_sweep(table1 + front + fixed + fixed_ref, models.texts, cache_dir, client,
+                            progress=progress)
     first.raise_for_failures()
     timing["runs"] = first.wall_s
     s = implied_step_size(first.table, sizes)
     sizes[f"{implied_sizes(s)[0]:g}-{implied_sizes(s)[1]:g} K (paper's ratio)"] = implied_sizes(s)
-    extra = map_configs(models, map_rows, {k: v for k, v in sizes.items() if k not in STEP_SIZES}, map_seeds,
-                        _map_profile(quick))
-    second = sweep.run_sweep(extra, models.texts, cache_dir, client, progress=progress)
+    implied = {k: v for k, v in sizes.items() if k not in STEP_SIZES}
+    extra = map_configs(models, map_rows, implied, map_seeds, _map_profile(quick))
+    extra_ref = map_configs(models, map_rows, implied, reference, _map_profile(quick)) if reference else []
+    second = sweep.run_sweep(extra + extra_ref, models.texts, cache_dir, client, progress=progress)
     second.raise_for_failures()
     timing["implied column"] = second.wall_s
     timing["runs computed"] = float(first.computed + second.computed)
     timing["runs cached"] = float(first.cached + second.cached)
     table = pd.concat([first.table, second.table], ignore_index=True).drop_duplicates("key")
+    ref_seeds = list(dict.fromkeys([*map_seeds, *reference])) if reference else []
     return Study(models, map_rows, skipped, sizes, s, table, table1, front, fixed + extra,
-                 _map_profile(quick), list(map_seeds), timing)
+                 _map_profile(quick), list(map_seeds), timing, ref_seeds)
 
 
 def _map_profile(quick: bool) -> Profile:
@@ -316,20 +413,29 @@ def _map_profile(quick: bool) -> Profile:
                       "hold_max_s": 300.0})
 
 
-def table1_summary(study: Study, rng: np.random.Generator, confidence: float = 0.95) -> pd.DataFrame:
+def table1_summary(study: Study, *, method: str = METHOD, rng: np.random.Generator | None = None,
+                   confidence: float = 0.95) -> pd.DataFrame:
     """Table 1 over the plant seeds: mean costs, and per cost the seed-paired difference to the PI with its
-    bootstrap interval and the share of seeds on which the controller is cheaper."""
-    from .stats import summarize_paired
-
+    interval, p-value and Holm-adjusted p-value (the family: every MPC row and cost of the table) and the
+    share of seeds on which the controller is cheaper."""
     t = select(study.table, study.table1)
     out = None
     for value in ("tracking", "energy", "total"):
-        s = summarize_paired(t, value, rng=rng, confidence=confidence)
-        s = s.rename(columns={"ci_low": f"{value} ci_low", "ci_high": f"{value} ci_high",
-                              "wins": f"{value} wins", "significant": f"{value} significant"})
+        s = summarize_paired(t, value, method=method, rng=rng, confidence=confidence)
+        s = s.rename(columns={c: f"{value} {c}"
+                              for c in ("ci_low", "ci_high", "p_value", "wins", "significant")})
         out = s if out is None else out.merge(s.drop(columns="n"), on="controller")
     assert out is not None
-    order = {c: i for i, c in enumerate(ex.CONTROLLERS)}  # the rows of Table 1 in the paper's order
+    if method != "percentile":  # Holm over the family of every MPC row and cost
+        cells = [(i, v) for v in ("tracking", "energy", "total") for i in out.index[out.controller != "PI"]]
+        adj = holm(np.array([out.at[i, f"{v} p_value"] for i, v in cells]))
+        for v in ("tracking", "energy", "total"):
+            out[f"{v} p_holm"] = np.nan
+        for (i, v), p in zip(cells, adj, strict=True):
+            out.at[i, f"{v} p_holm"] = p
+        for v in ("tracking", "energy", "total"):
+            out[f"{v} significant_holm"] = (out[f"{v} p_holm"] < 1.0 - confidence).to_numpy(dtype=bool)
+    order = {c: i for i, c in enumerate(ex.ALL_CONTROLLERS)}  # the paper's rows first, in its order
     return out.sort_values("controller", key=lambda c: c.map(order)).reset_index(drop=True)
 
 
@@ -345,11 +451,11 @@ def front_table(study: Study) -> pd.DataFrame:
                  total=("total", "mean")).reset_index()
 
 
-def delay_table(study: Study, rng: np.random.Generator, confidence: float = 0.95) -> pd.DataFrame:
+def delay_table(study: Study, *, method: str = METHOD, rng: np.random.Generator | None = None,
+                confidence: float = 0.95) -> pd.DataFrame:
     """The paper's delay hypothesis: NN-MPC tracking with its input 0, 1 or 3 s after the measurement,
-    per step size, and the seed-paired change against the study's 1 s with its interval."""
-    from .stats import summarize_paired
-
+    per step size, and the seed-paired change against the study's 1 s with its interval and Holm-adjusted
+    p-value (the family: every delay, step size and cost of the table)."""
     labels = {"MPC delay: 0 s": 0, "baseline": 1, "MPC delay: 3 s": 3}
     parts = []
     for row in study.map_rows:
@@ -362,51 +468,17 @@ def delay_table(study: Study, rng: np.random.Generator, confidence: float = 0.95
     long = pd.concat(parts, ignore_index=True)
     out = []
     for value in ("tracking", "total"):
-        s = summarize_paired(long, value, rng=rng, baseline="1 s", group="delay", by=("steps",),
-                             confidence=confidence)
-        out.append(s.rename(columns={"ci_low": f"{value} ci_low", "ci_high": f"{value} ci_high",
-                                     "wins": f"{value} wins", "significant": f"{value} significant"}))
-    return out[0].merge(out[1].drop(columns="n"), on=["steps", "delay"])
-
-
-def fmt_ci(mean: float, low: float, high: float) -> str:
-    """``+1.23 [+0.50, +2.01]``."""
-    return f"{mean:+.2f} [{low:+.2f}, {high:+.2f}]"
-
-
-def verdict_text(t1: pd.DataFrame, vmap: pd.DataFrame, delays: pd.DataFrame, study: Study) -> str:
-    """The README's summary of notebook 07: Table 1 over seeds, the map's verdict, the delay hypothesis
-    (only quantities that do not depend on wall time, so the block is byte-reproducible)."""
-    n = int(t1.n.max())
-    lines = [f"**Table 1 over {n} plant seeds** (mean costs; total minus PI's, seed-paired, with the 95 % "
-             "bootstrap interval; share of seeds won):", "",
-             "| controller | tracking | energy | total | total - PI [95 % CI] | wins |",
-             "|---|---|---|---|---|---|"]
-    for r in t1.to_dict("records"):
-        pi = r["controller"] == "PI"
-        diff = "" if pi else fmt_ci(r["total - PI"], r["total ci_low"], r["total ci_high"])
-        wins = "" if r["controller"] == "PI" else f"{r['total wins']:.0%}"
-        lines.append(f"| {r['controller']} | {r['tracking mean']:.2f} | {r['energy mean']:.2f} | "
-                     f"{r['total mean']:.2f} | {diff} | {wins} |")
-    win = vmap[vmap.significant & (vmap["total - PI"] < 0)]
-    lose = vmap[vmap.significant & (vmap["total - PI"] > 0)]
-    lines += ["", f"**Verdict map** ({len(vmap)} cells of {len(study.map_seeds)} plant seeds each; step size "
-              f"implied by the paper's tracking/energy ratio: {study.implied_size_K:.1f} K). The NN-MPC is "
-              f"cheaper than the PI with an interval excluding 0 in {len(win)} cells, dearer in {len(lose)}, "
-              f"undecided in {len(vmap) - len(win) - len(lose)}."]
-    for label, part in (("cheaper", win), ("dearer", lose)):
-        if len(part):
-            cells = "; ".join(f"{r['row']}, steps {r['steps']}: "
-                              f"{fmt_ci(r['total - PI'], r['ci_low'], r['ci_high'])}"
-                              for r in part.to_dict("records"))
-            lines += ["", f"NN-MPC {label}: {cells}."]
-    d = delays[delays.delay != "1 s"]
-    changes = "; ".join(f"{r['delay']}, steps {r['steps']}: "
-                        f"{fmt_ci(r['tracking - 1 s'], r['tracking ci_low'], r['tracking ci_high'])}"
-                        for r in d.to_dict("records"))
-    for label, why in study.skipped.items():
-        lines += ["", f"Row left out of the map: {label} (its identification data do not support eq. (4): "
-                  f"{why.split(';')[0]})."]
-    lines += ["", "**Delay hypothesis** (NN-MPC tracking with its input 0 or 3 s after the measurement "
-              f"instead of 1 s, seed-paired change [K^2]): {changes}."]
-    return "\n".join(lines)
+        s = summarize_paired(long, value, method=method, rng=rng, baseline="1 s", group="delay",
+                             by=("steps",), confidence=confidence)
+        out.append(s.rename(columns={c: f"{value} {c}" for c in ("ci_low", "ci_high", "p_value", "wins",
+                                                                  "significant")}))
+    d = out[0].merge(out[1].drop(columns="n"), on=["steps", "delay"])
+    if method != "percentile":
+        fam = d.delay != "1 s"
+        adj = holm(np.concatenate([d.loc[fam, "tracking p_value"], d.loc[fam, "total p_value"]]))
+        k = int(fam.sum())
+        for v, part in (("tracking", adj[:k]), ("total", adj[k:])):
+            d[f"{v} p_holm"] = np.nan
+            d.loc[fam, f"{v} p_holm"] = part
+            d[f"{v} significant_holm"] = (d[f"{v} p_holm"] < 1.0 - confidence).to_numpy(dtype=bool)
+    return d
