@@ -99,35 +99,44 @@ def test_the_heat_balance_disturbance_is_recovered_and_handed_over_as_an_output_
 # ---- the NNARX's heater-gain disturbance --------------------------------------------------------------
 
 def test_the_heater_gain_is_recovered_from_the_networks_own_simulation(committed):
-    """The network simulates a unit whose heater delivers 1.2 times the duty (kappa = 0.2) at a steady duty:
-    the estimate converges to 0.2 (within a few per cent) from 0, and stays inside its range."""
+    """The network simulates a unit whose heater delivers 1.2 times the duty (kappa = 0.2), held at the
+    network's equilibrium of 55 degC by the duty that gives it there: the estimate converges to 0.2 from 0."""
+    from tcu_lib.models.nnarx import state_from_history
+
     nn = committed["nnarx"]
+    eq = EquilibriumSolver(nn).solve(55.0)  # the effective duty that holds 55 degC in the network
+    gain = np.array([1.2, 1.0])
+    u = eq.u / gain  # what the unit is given; it delivers eq.u
     est = HistoryEstimator(nn, disturbance=DisturbanceModel(60.0))
     eta = nn.to_casadi()["eta"]
-    u = np.array([0.06, 0.0])
-    y_hist = [55.0] * nn.N
-    u_hist = [u * np.array([1.2, 1.0])] * nn.N
-    from tcu_lib.models.nnarx import state_from_history
+    y_hist, u_hist = [eq.y] * nn.N, [eq.u] * nn.N
     out = None
-    for _ in range(400):
+    for _ in range(200):
         out = est.step(y_hist[-1], u)
         x = state_from_history(np.array(y_hist[-nn.N:]), np.array(u_hist[-nn.N:]))
-        y_hist.append(float(eta(x, u * np.array([1.2, 1.0]))))
-        u_hist.append(u * np.array([1.2, 1.0]))
-    assert out[-1] == pytest.approx(0.2, abs=0.01) and est.info["kappa_hat"] == out[-1]
+        y_hist.append(float(eta(x, u * gain)))
+        u_hist.append(u * gain)
+    assert out[-1] == pytest.approx(0.2, abs=1e-3) and est.info["kappa_hat"] == out[-1]
     assert KAPPA_RANGE[0] <= out[-1] <= KAPPA_RANGE[1]
     # the window the MPC gets holds the effective heater duty
-    assert out[1] == pytest.approx(0.06 * (1 + out[-1]), rel=1e-12)
+    assert out[1] == pytest.approx(u[0] * (1 + out[-1]), rel=1e-12)
+    # a new reference restarts it (the offset-free MPC does this through the estimator it made)
+    assert est.restart_disturbance()[-1] == 0.0 and est.info["kappa_hat"] == out[-1]
 
 
 def test_the_heater_gain_learns_only_while_heating_and_settled(committed):
     nn = committed["nnarx"]
     est = HistoryEstimator(nn, disturbance=DisturbanceModel(60.0))
     est.step(50.0, np.array([0.0, 0.3]))
-    for y in (50.0, 49.5, 49.0):  # heater off: nothing to learn about the heater
-        assert est.step(y, np.array([0.0, 0.3]))[-1] == 0.0
-    for y in (49.0, 50.5, 52.0):  # heating, but a ramp of 1.5 K per tick: a dynamic error, not a steady one
-        assert est.step(y, np.array([1.0, 0.0]))[-1] == 0.0
+    for _ in range(12):  # settled, but the heater off: nothing to learn about the heater
+        assert est.step(50.0, np.array([0.0, 0.3]))[-1] == 0.0
+    for y in np.arange(50.0, 60.0, 0.5):  # heating, but a ramp: a dynamic error, not a steady one
+        assert est.step(float(y), np.array([1.0, 0.0]))[-1] == 0.0
+    assert est.step(60.0, np.array([1.0, 0.0]))[-1] == 0.0
+    # and it does learn at a settled, heated state: 60 degC held by 0.8 times the network's own duty there
+    u = EquilibriumSolver(nn).solve(60.0).u * np.array([0.8, 1.0])
+    kappas = [est.step(60.0, u)[-1] for _ in range(40)]
+    assert kappas[0] == 0.0 and kappas[-1] == pytest.approx(0.25, abs=0.02)
 
 
 # ---- the MPC ---------------------------------------------------------------------------------------------

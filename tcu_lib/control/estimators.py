@@ -44,14 +44,16 @@ from ..models.nnarx import NNARX, state_from_history
 #: Prior standard deviation of the disturbance when a filter starts, in output units [K]: the model's steady
 #: error is expected within a kelvin or so (the deployed model's settled holds: a few tenths, notebook 02).
 DISTURBANCE_P0 = 1.0
-#: The NNARX's heater-gain disturbance (:class:`HistoryEstimator`): floor of the prediction's sensitivity to
-#: it [K per step] in the gain (where the heater barely works, the estimate is nearly invisible and its gain
-#: is capped), its admissible range [-] (the heater delivers 50 % to 200 % of what the network learnt), and
-#: the largest measured and predicted change of the output per tick [K] at which it learns: 0.2 K per 6 s,
-#: 2 K/min, below the full-power ramps (7-30 K/min, :mod:`tcu_lib.plant`) and above a settled unit's noise.
-HEAT_GAIN_FLOOR = 0.1
+#: The NNARX's heater-gain disturbance (:class:`HistoryEstimator`): it is learnt only at a steady state, when
+#: the window's outputs span at most SETTLED_SPAN_K [K] (0.1 K readings and their noise; a ramp covers that in
+#: a few seconds), the network itself expects the output to change by at most SETTLED_STEP_K [K] over the
+#: next tick under the input just applied (not the first tick of a step), and the heater works at a mean duty
+#: of HEATER_MIN [-] or more (below, a gain error changes nothing the window could show); it stays within
+#: KAPPA_RANGE [-] (the heater delivers 50 % to 200 % of what the network learnt).
+SETTLED_SPAN_K = 0.3
+SETTLED_STEP_K = 0.1
+HEATER_MIN = 0.005
 KAPPA_RANGE = (-0.5, 1.0)
-STEADY_STEP_K = 0.2
 
 
 @dataclass(frozen=True)
@@ -323,25 +325,23 @@ class HistoryEstimator:
         Supplies N and the one-step prediction for lost samples.
     disturbance : DisturbanceModel, optional
         Offset-free estimation with a heater-gain disturbance: the heater delivers :math:`(1 + \kappa)` times
-        the duty the network learnt, :math:`y_{k+1} = \eta(x_k, [(1 + \kappa_k) u^{heat}_k, u^{cool}_k])`,
-        :math:`\kappa_{k+1} = \kappa_k + w_k`, on the window's past heater inputs too (eq. (7) is built from
-        the scaled inputs). It stands for what the network gets wrong about heat at a steady state (its steady
-        gain, the unit's losses) and vanishes with the heater off, so it invents no heat where the network
-        was trained without it. At each tick the one-step prediction error :math:`e_k = y_k - \eta(x_{k-1},
-        [(1 + \hat\kappa) u^{heat}, u^{cool}]_{k-1})` moves the estimate, :math:`\hat\kappa_k =
-        \hat\kappa_{k-1} + K_k e_k`, from :math:`\hat\kappa = 0`. An error :math:`\varepsilon` of the
-        estimate moves the prediction by :math:`\beta \varepsilon`, :math:`\beta = \sum_i (\partial\eta /
-        \partial u^{heat}_{k-i}) u^{heat}_{k-i}` over the current and the window's heater inputs, so
-        :math:`K_k = (1 - p) / \max(\beta_k,` :data:`HEAT_GAIN_FLOOR` :math:`)` puts the estimate's error pole
-        at :math:`p` = :meth:`DisturbanceModel.pole` (the window is measured: no covariance is needed). The
-        estimate learns only where it can be seen and is a steady error: while the heater is on and both the
-        measured and the predicted change of the output stay below :data:`STEADY_STEP_K` per tick (during a
-        ramp the one-step errors are the network's dynamics, which an integrating estimate would wind up);
-        it stays within :data:`KAPPA_RANGE`. ``step`` returns :math:`[x_k; \hat\kappa_k]` with the window's
-        heater inputs scaled. A lost sample is replaced by the prediction and leaves the estimate as it is.
-        The network's state keeps the measured outputs: an offset of the outputs would be nearly invisible to
-        it (its window absorbs all but :math:`1 - \sum_i \partial \eta / \partial y_{k-i}` of an offset
-        per step) and would move its operating point.
+        the duty the network learnt, :math:`y_{k+1} = \eta(x_k, [(1 + \kappa) u^{heat}_k, u^{cool}_k])`, on
+        the window's past heater inputs too (eq. (7) is built from the scaled inputs). It stands for what
+        the network gets wrong about heat at a steady state (its steady gain, the unit's losses) and vanishes
+        with the heater off, so it invents no heat where the network was trained without it. It is learnt
+        from steady states only, where the network's dynamic errors (large around a step, and not a steady
+        error) do not reach it: while the window is settled and the network expects it to stay so
+        (:data:`SETTLED_SPAN_K`, :data:`SETTLED_STEP_K`) and the heater works (:data:`HEATER_MIN`). Then the
+        gain :math:`\kappa^*` at which the network's steady state at the window's mean output and inputs is
+        that output, :math:`\eta([\bar y; (1 + \kappa^*) \bar u^{heat}; \bar u^{cool}; \dots],
+        [(1 + \kappa^*) \bar u^{heat}, \bar u^{cool}]) = \bar y` (Newton), moves the estimate,
+        :math:`\hat\kappa \leftarrow \hat\kappa + (1 - p)(\kappa^* - \hat\kappa)`, with :math:`p` =
+        :meth:`DisturbanceModel.pole`. It starts at 0, stays within :data:`KAPPA_RANGE`, and restarts at 0
+        when the MPC's reference changes (:meth:`restart_disturbance`). ``step`` returns
+        :math:`[x_k; \hat\kappa]` with the window's heater inputs scaled. The network's state keeps the
+        measured outputs: an offset of the outputs would be nearly invisible to it (its window absorbs all
+        but :math:`1 - \sum_i \partial \eta / \partial y_{k-i}` of an offset per step) and would move its
+        operating point.
 
     Examples
     --------
@@ -358,13 +358,11 @@ class HistoryEstimator:
         self.disturbance = disturbance
         self._eta = model.to_casadi()["eta"]
         if disturbance is not None:
-            self._gain = 1.0 - disturbance.pole(model.dt)
-            xs, us = ca.SX.sym("x", model.nx), ca.SX.sym("u", 2)
-            e = self._eta(xs, us)
-            # beta = d eta / d kappa = sum of (d eta / d u_heat) u_heat, now and over the window's heater
-            # inputs (entries 1, 4, 7, ... of eq. 7)
-            beta = ca.jacobian(e, us)[0, 0] * us[0] + ca.dot(ca.jacobian(e, xs)[:, 1::3].T, xs[1::3])
-            self._eta_beta = ca.Function("eta_beta", [xs, us], [e, beta])
+            self._filter = 1.0 - disturbance.pole(model.dt)
+            ys, us = ca.SX.sym("y"), ca.SX.sym("u", 2)
+            # h(y, u) = eta([y; u; ...; y; u], u) - y and dh/du_heat: the network's steady residual (eq. 7)
+            h = self._eta(ca.repmat(ca.vertcat(ys, us), model.N, 1), us) - ys
+            self._steady = ca.Function("steady_residual", [ys, us], [h, ca.jacobian(h, us)[0, 0]])
         self.reset()
 
     def reset(self) -> None:
@@ -383,6 +381,35 @@ class HistoryEstimator:
         if self.disturbance is not None:
             u[:, 0] *= 1.0 + self._kappa  # the heater's effective duty (1 + kappa) u_heat
         return state_from_history(np.array(self._y), u)
+
+    def restart_disturbance(self) -> np.ndarray | None:
+        """Forget the heater-gain estimate (back to 0) and return the state of this tick with it,
+        :math:`[x_k; 0]` (None before any measurement). The offset-free MPC calls it when its reference
+        changes: the network's steady errors differ from one temperature to the next, so an estimate of the
+        last operating point would scale the heater's full power on the way to the next."""
+        self._kappa = 0.0
+        if self._y is None or self._u is None:
+            return None
+        return np.append(self._state(), 0.0)
+
+    def _learn_gain(self) -> None:
+        """Move the heater-gain estimate toward the gain of a settled window's steady state (class notes)."""
+        assert self._y is not None and self._u is not None
+        y, u = np.array(self._y), np.array(self._u)
+        u_bar = u.mean(axis=0)
+        if y.max() - y.min() > SETTLED_SPAN_K or u_bar[0] < HEATER_MIN:
+            return
+        y_bar = float(y.mean())
+        v = (1.0 + self._kappa) * u_bar[0]  # the effective duty; Newton on h(y_bar, [v, u_cool]) = 0
+        for _ in range(4):
+            h, dh = (float(a) for a in self._steady(y_bar, np.array([v, u_bar[1]])))
+            if dh <= 0.0 or not math.isfinite(h):
+                return  # the network does not heat here: nothing to learn
+            v -= h / dh
+        kappa_star = v / u_bar[0] - 1.0
+        if math.isfinite(kappa_star):
+            kappa = self._kappa + self._filter * (kappa_star - self._kappa)
+            self._kappa = min(max(kappa, KAPPA_RANGE[0]), KAPPA_RANGE[1])
 
     def step(self, y: float, u_prev: Any) -> np.ndarray | None:
         """:math:`x_k` (and :math:`\\hat\\kappa_k` with a disturbance model) after the measurement ``y``
@@ -408,24 +435,15 @@ class HistoryEstimator:
         else:
             x_prev = self._state() if (offset_free or not finite_y) else None
             self._u.append(u_prev)
+            steady = False
             if x_prev is not None:
-                # the one-step prediction y_{k|k-1} = eta(x_{k-1}, u_{k-1}) (+ d_{k-1})
-                beta = 0.0
-                if offset_free:  # y_{k|k-1} = eta(x_{k-1}, [(1 + kappa) u_heat, u_cool]_{k-1})
-                    eta, beta_ = self._eta_beta(x_prev, u_prev * np.array([1.0 + self._kappa, 1.0]))
-                    y_pred, beta = float(eta), float(beta_)
-                else:  # y_{k|k-1} = eta(x_{k-1}, u_{k-1})
-                    y_pred = float(self._eta(x_prev, u_prev))
-                if not finite_y:  # the prediction replaces the lost sample; the estimate d stays
+                # the one-step prediction y_{k|k-1} = eta(x_{k-1}, u_{k-1}) (heater duty scaled by 1 + kappa)
+                u_eff = u_prev * np.array([1.0 + self._kappa, 1.0]) if offset_free else u_prev
+                y_pred = float(self._eta(x_prev, u_eff))
+                steady = abs(y_pred - self._y[-1]) <= SETTLED_STEP_K
+                if not finite_y:  # the prediction replaces the lost sample
                     y = y_pred
                     events[-1] += f"; replaced by the one-step prediction {y:.3f}"
-                else:
-                    # kappa_k = kappa_{k-1} + K_k (y_k - y_{k|k-1}),  K_k = (1 - p) / max(beta_k, floor),
-                    # while the heater is on and the unit settled
-                    y_last = self._y[-1]
-                    if u_prev[0] > 0.0 and max(abs(y - y_last), abs(y_pred - y_last)) < STEADY_STEP_K:
-                        kappa = self._kappa + self._gain / max(beta, HEAT_GAIN_FLOOR) * (y - y_pred)
-                        self._kappa = min(max(kappa, KAPPA_RANGE[0]), KAPPA_RANGE[1])
             if not (math.isfinite(y) and math.isfinite(self._kappa)):
                 flags |= Fallback.STATE_RESET
                 self._y = self._u = None
@@ -433,6 +451,8 @@ class HistoryEstimator:
                 events.append("state_reset: record not finite; restarts at the next finite measurement")
             else:
                 self._y.append(y)
+                if offset_free and finite_y and steady:
+                    self._learn_gain()
                 x = self._state()
         if x is not None and offset_free:
             x = np.append(x, self._kappa)

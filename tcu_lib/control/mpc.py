@@ -58,31 +58,41 @@ hard problem's feasibility, the largest step the terminal equality allows.
 
 Offset-free MPC
 ---------------
-With ``disturbance=DisturbanceModel()`` the MPC tracks the reference without a steady offset where its
-model's steady gain is off (beyond the paper; Pannocchia and Rawlings 2003, Maeder, Borrelli and Morari
-2009). Its estimator (:meth:`MPC.make_estimator`) models the measured output as :math:`y = g(x) + d` with an
-integrating disturbance d and returns :math:`[\hat x; \hat d]`. Since d enters the output additively,
-eq. (14) for the unit's output is eq. (14) for the model's output at the shifted reference,
-:math:`(g(x) + \hat d - r)^2 = (g(x) - (r - \hat d))^2`, and so are eq. (15) and the terminal constraint of
-eq. (16): the target calculation and the OCP are the paper's, solved for :math:`r - \hat d`. One more step
-makes the hold offset-free with the paper's *economic* cost: eq. (15) trades tracking for energy at the
-steady state and holds the output :math:`\lambda / (2\, \partial y / \partial u)` below its reference, an
-economic offset computed from the model's steady gain (0.27 K for the deployed linear model, whose loss
-slope is several times the unit's), and with the terminal equality the closed loop settles at that
-economic optimum of its model (it sags toward it over the horizon and returns only at the end, a turnpike),
-whatever target eq. (16) ends at. So the offset-free MPC solves the paper's problem for the reference
-:math:`r'` whose economic equilibrium has exactly the output :math:`r - \hat d`, :math:`y^{eq}(r') = r - \hat
-d` (found by the fixed-point steps :math:`r' \leftarrow r' + (r - \hat d - y^{eq}(r'))`, from last tick's
-economic offset; :data:`TARGET_TOL`): then that steady state is the optimum of the stage cost itself, the
-shift is the Lagrange multiplier of the output constraint of the tracking target problem (a rotated stage
-cost, :math:`l + \mu (y - r)`), and :math:`\lambda` still prices the energy of every transient
-(:attr:`MPC.info` ``r_used`` is :math:`r'`). At a steady state the estimator's prediction error is zero, so
-:math:`y = g(\hat x) + \hat d = r`, whatever the model's steady error. A target the actuators cannot hold
-(no :math:`r'` reaches it) falls back to :math:`r' = r - \hat d`. The warm start treats
-the target as unchanged while r is (``setpoint`` of :meth:`MPC.solve`), so the small tick-to-tick moves of
-:math:`\hat d` do not trigger the starts of a target change. The disturbance must be detectable: for the
-linear model that needs the heat-loss term (the paper's eq. (4) integrates; :func:`~tcu_lib.control.
-estimators.detectable`).
+With ``disturbance=DisturbanceModel()`` the MPC holds the unit's output at the reference without a steady
+offset where its model's steady gain is off (beyond the paper; Pannocchia and Rawlings 2003, Maeder,
+Borrelli and Morari 2009). Its estimator (:meth:`MPC.make_estimator`, :mod:`tcu_lib.control.estimators`)
+also estimates an integrating disturbance and returns :math:`[\hat x; \hat d]`:
+
+* **linear model**: a heat-balance error in the first row of eq. (4), handed over as the equivalent output
+  offset of the nominal model, :math:`y = g(x) + \hat d`. Since it enters the output additively, eq. (14)
+  for the unit's output is eq. (14) for the model's at a shifted reference, :math:`(g(x) + \hat d - r)^2 =
+  (g(x) - (r - \hat d))^2`, and so are eq. (15) and the terminal constraint of eq. (16): the target
+  calculation and the OCP are the paper's, for the model output :math:`r - \hat d`. It needs the heat-loss
+  term (the paper's eq. (4) integrates; :func:`~tcu_lib.control.estimators.detectable`).
+* **NNARX**: a heater-gain error, the heater delivering :math:`(1 + \hat\kappa)` times the duty the network
+  learnt. The window of eq. (7) holds the effective heater duties, so the OCP plans the effective duty (up
+  to :math:`\min(1, 1 + \hat\kappa)`, with eq. (15) on the same bounds) and the unit gets the plan's first
+  duty divided by :math:`1 + \hat\kappa`; the model output's target is r. The network's steady errors differ
+  from one temperature to the next, so an estimate belongs to its operating point: a change of the
+  reference restarts it at 0 (through the estimator this MPC made), so that it never scales the heater's
+  full power on the way to a new temperature, and it learns again at the new steady state.
+
+One more step makes the hold offset-free with the paper's *economic* cost: eq. (15) trades tracking for
+energy at the steady state and holds the output :math:`\lambda / (2\, \partial y / \partial u)` below its
+reference, an economic offset computed from the model's steady gain (0.27 K for a linear model with the
+study's deployed values, :data:`~tcu_lib.settings.LAMBDA` :math:`\ell / (2 b_h)`), and with the terminal
+equality the closed loop settles at that economic optimum of its model (it sags toward it over the horizon
+and returns only at the end, a turnpike), whatever target eq. (16) ends at. So the offset-free MPC solves the
+paper's problem for the reference :math:`r'` whose economic equilibrium has exactly the wanted model output
+:math:`t` (:math:`r - \hat d` or r), :math:`y^{eq}(r') = t` (fixed-point steps :math:`r' \leftarrow r' + (t
+- y^{eq}(r'))` from last tick's economic offset, to :data:`TARGET_TOL`): that steady state is then the
+optimum of the stage cost itself (the shift is the Lagrange multiplier of the output constraint of the
+tracking target problem: a rotated stage cost :math:`l + \mu (y - r)`), and :math:`\lambda` still prices the
+energy of every transient (:attr:`MPC.info` ``r_used`` is :math:`r'`). At a steady state the estimator's
+prediction error is zero, so the unit's output is r whatever the model's steady error. A target no
+:math:`r'` reaches (beyond what the actuators hold) falls back to :math:`r' = t`. The warm start treats the
+target as unchanged while r is (``setpoint`` of :meth:`MPC.solve`), so the small tick-to-tick moves of the
+estimate do not trigger the starts of a target change.
 
 Closed loop and fallbacks
 -------------------------
@@ -422,6 +432,8 @@ class MPC:
         # seventh of the time; IPOPT only where it fails)
         self._eq_solver = EquilibriumSolver(self.m, self.lam,
                                             nlp_solver="sqp" if solver == "compiled" else "ipopt")
+        #: the estimator this (offset-free NNARX) MPC made (make_estimator), whose heater gain it restarts
+        self._estimator: HistoryEstimator | None = None
         self._eq_cache: OrderedDict[tuple[float, tuple[float, ...] | None], Equilibrium] = OrderedDict()
         #: the last bounds of the OCP: (hard, equilibrium, lbx, ubx); read, never written, by the solvers
         self._bounds: tuple[bool, Equilibrium, np.ndarray, np.ndarray] | None = None
@@ -438,6 +450,7 @@ class MPC:
         self._plan_age = 0
         self._plan_gain = 1.0  # offset-free NNARX: the heater gain (1 + kappa) of the last plan
         self._offset = 0.0  # offset-free MPC: r' - (r - d_hat) of the last tick (the economic offset)
+        self._setpoint: float | None = None  # offset-free MPC: the reference of the last tick
         self.last: MPCSolution | None = None
         #: Set by the simulator during an injected ``solver_failure`` (:mod:`tcu_lib.loop.faults`): the solve
         #: raises as a crashing solver would, and :meth:`step`'s own failure handling runs.
@@ -452,7 +465,10 @@ class MPC:
         model, d = self.model, self.disturbance
         if isinstance(model, LinearModel):
             return KalmanEstimator(model, disturbance=d)
-        return HistoryEstimator(model, disturbance=d)
+        est = HistoryEstimator(model, disturbance=d)
+        if d is not None:  # the offset-free NN-MPC restarts its estimator's heater gain at a new reference
+            self._estimator = est
+        return est
 
     def equilibrium(self, r: float, u_max: Any = None) -> Equilibrium:
         """Eq. (15) for ``r`` (cached per reference value and input bounds; the last 64 are kept); ``u_max``:
@@ -770,10 +786,16 @@ class MPC:
                     if self.m.kind == "linear":
                         target = r - d
                     else:
+                        if self._setpoint is not None and r != self._setpoint and self._estimator is not None:
+                            # a new operating point: the heater gain of the last one does not hold here
+                            restarted = self._estimator.restart_disturbance()
+                            if restarted is not None:
+                                x, d = restarted[:-1], 0.0
                         # the plan is of the heater's effective duty (1 + kappa) u_heat <= 1 + kappa (and
                         # <= 1, the network's training range)
                         target, heat_gain = r, 1.0 + d
                         self._u_top = np.array([min(1.0, heat_gain), 1.0])
+                    self._setpoint = setpoint
                     r = self._economic_reference(min(max(target, lo), hi))
                 eq = self.equilibrium(r, self._u_top)
                 if not eq.reachable:
