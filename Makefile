@@ -64,11 +64,12 @@ lock: ## Re-resolve requirements.in into environment.lock (with hashes)
 paper: env ## Run the whole study: notebooks 01.. in order into build/, outputs to data/ models/ figures/ results/
 	$(BIN)/python -m tcu_lib.pipeline $(if $(ROOT),--root $(ROOT)) $(if $(VARIANT),-p variant $(VARIANT))
 
-# The larger grid of notebook 07 (20 seeds per map cell, 5 per front point) into build/sweep, on the committed
-# study's data and models; SCHEDULER=tcp://host:8786 runs it on your Dask cluster.
+# The larger grid of notebook 07 (20 seeds per map cell, no reference grid beyond them, 5 per front point) into
+# build/sweep, on the committed study's data and models; SCHEDULER=tcp://host:8786 runs it on your cluster.
 sweep: env ## Notebook 07's sensitivity study on a larger grid, into build/sweep (see the README)
 	$(BIN)/python -m tcu_lib.pipeline notebooks/07_sensitivity.ipynb --root build/sweep \
-	  -p data_dir $(CURDIR)/data -p models_dir $(CURDIR)/models -p map_seeds 20 -p front_seeds 5 \
+	  -p data_dir $(CURDIR)/data -p models_dir $(CURDIR)/models -p map_seeds 20 -p reference_seeds 0 \
+	  -p front_seeds 5 \
 	  $(if $(SCHEDULER),-p scheduler $(SCHEDULER))
 
 # A cluster of your own for `make sweep SCHEDULER=...`: `make scheduler` on one machine, `make worker
