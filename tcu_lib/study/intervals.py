@@ -29,9 +29,9 @@ interval excludes 0 exactly when the p-value is below :math:`1 - c`). For symmet
 (:math:`\hat\gamma = 0`) all three are Student's t. :func:`tcu_lib.study.stats.calibration` measures the
 coverage of any of them and the family-wise error of Holm's adjustment by simulation, for symmetric, light-
 and heavy-tailed and skewed differences; notebook 07 shows that table for its own numbers of seeds, and
-``tests/test_stats.py`` holds the study's interval to it (coverage >= 93 % everywhere, family error <= 5 % for symmetric
-differences). Under strong skew no interval of these keeps Holm's family error at 10 seeds: the table says by
-how much, and notebook 07 prints the skewness of the study's own differences.
+``tests/test_stats.py`` holds the study's interval to it (coverage >= 93 % everywhere, family error <= 5 %
+for symmetric differences). Under strong skew no interval of these keeps Holm's family error at 10 seeds:
+the table says by how much, and notebook 07 prints the skewness of the study's own differences.
 
 Reference: P. Hall, "On the removal of skewness by transformation", J. R. Statist. Soc. B 54 (1992)
 221-228; the use of t quantiles in it follows Zhou and Dinh, "Nonparametric confidence intervals for the
