@@ -83,13 +83,11 @@ class MonitorLimits:
     cusum_drift_K, cusum_limit_K : float
         Allowance and limit of the model check's CUSUM [K per model step, K]. The innovations of eq. (4)
         reach 2 K on ramps (the cooling gain depends on the temperature); the allowance of 0.5 K lets the
-        CUSUM forget such errors. The limit is twice the largest CUSUM over the fault-free runs of notebook
-        05's seed study (5 seeds, 4 controllers) with the deployed model (its dynamics and its filter's
-        gain), rounded up to a whole kelvin: 4.64 K, so 10 K. (Earlier versions of the deployed model: 5.99
-        K and 12 K with the paper's dynamics and the centred ALS filter; 2.9 K and 6 K with the uncentred
-        one, whose higher gain follows the ramps more closely.) Notebook 05 prints the largest
-        :attr:`PlausibilityMonitor.peak_cusum` of its runs and fails when the limit is less than 1.5 times
-        it.
+        CUSUM forget such errors. The limit leaves a margin of about two over the largest CUSUM of the
+        fault-free runs of notebook 05's seed study with the deployed model (its dynamics and its filter's
+        gain), in whole kelvin. Notebook 05 prints the largest :attr:`PlausibilityMonitor.peak_cusum` of its
+        runs, writes it to its results (the README's monitor block quotes both) and fails when the limit is
+        less than 1.5 times it.
     """
 
     quant_K: float = 0.1

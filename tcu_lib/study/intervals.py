@@ -307,18 +307,7 @@ def bootstrap_ci(x, *, rng: np.random.Generator, confidence: float = 0.95,
     >>> bool(-1.2 <= low < high <= -0.5)
     True
     """
-    try:
-        a = np.asarray(x, dtype=float)
-    except (TypeError, ValueError) as e:
-        raise ValueError(f"bootstrap_ci: x must be a 1-D numeric sample, got {type(x).__name__}: {e}") from e
-    if a.ndim != 1:
-        raise ValueError(f"bootstrap_ci: x must be 1-D, got an array of shape {a.shape}")
-    if a.size < 2:
-        raise ValueError(f"bootstrap_ci: x must have at least 2 values, got {a.size}")
-    if not np.all(np.isfinite(a)):
-        bad = np.flatnonzero(~np.isfinite(a))
-        raise ValueError(f"bootstrap_ci: x must be finite, got {a[bad[:5]].tolist()} at positions "
-                         f"{bad[:5].tolist()}")
+    a = _sample(x, "bootstrap_ci")
     _check_parameters(confidence, n_resamples, "bootstrap_ci")
     lo, hi = float(a.min()), float(a.max())
     if lo == hi:

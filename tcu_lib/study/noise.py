@@ -9,9 +9,9 @@ large gain on :math:`x^1` (a large :math:`q_1/R`) every sensor fluctuation is su
 losses the model can lower :math:`x^1` only with the cooler, so a deviation upward is undone by cooling and
 the heater pays for it afterwards: the noise is rectified into energy. With the heat-loss term of the
 deployed model (:func:`tcu_lib.models.linear.deploy.deployed_linear_model`) the model lowers :math:`x^1` by
-holding the heater back, and the same deviations cost nothing on average: measured on the study's models
-(notebook 05, 55 degC, seed 7), 0.96-0.99 times the need for every :math:`q_1/R` from 0.001 to 30, against
-0.99 to 8.5 times without the term.
+holding the heater back, and the same deviations cost nothing on average. Notebook 05's sweep measures both
+on the study's models (``results/noise_sweep.csv``; the README's block says what it found), and
+``tests/test_noise.py`` on the test models.
 
 :func:`hold_energy` runs one hold and measures the energy of eq. (14) over it, :func:`hold_table` for several
 controllers and temperatures; :func:`noise_sweep` repeats it for a range of :math:`q_1/R` of the filter
@@ -55,7 +55,11 @@ def hold_energy(controller: Controller, T: float, seed: int, *, variant: str | T
         ``settle_s <= t < duration_s`` (eq. 14's energy term); ``need``: :math:`\lambda` times the steady duty
         of the plant at ``T`` (disturbances at their means); ``ratio`` = energy / need; ``tracking_true``:
         the mean of :math:`(T^{feed}_{true} - r)^2` [K^2] (the true feed temperature, not the noisy
-        measurement, so that a filter that ignores the sensor is not credited with the sensor's noise).
+        measurement, so that a filter that ignores the sensor is not credited with the sensor's noise);
+        ``offset``: the mean of the measured :math:`T^{feed} - r` [K] (what a controller can remove),
+        ``offset_true``: of the true feed temperature [K], and ``bias``: the feed sensor's mean calibration
+        error [K] (so ``offset_true`` is about ``offset - bias``: the part no controller that reads the sensor
+        can remove).
     """
     duration_s = positive(duration_s, "hold_energy: duration_s")
     if not 0 <= settle_s < duration_s:
@@ -68,7 +72,9 @@ def hold_energy(controller: Controller, T: float, seed: int, *, variant: str | T
     need = lam * (duty["heat"] + duty["cool"])
     heat, cool = lam * float(w.u_heat.mean()), lam * float(w.u_cool.mean())
     return {"energy": heat + cool, "heat": heat, "cool": cool, "need": need, "ratio": (heat + cool) / need,
-            "tracking_true": float(np.mean((w.T_feed_true - w.r) ** 2))}
+            "tracking_true": float(np.mean((w.T_feed_true - w.r) ** 2)),
+            "offset": float(np.mean(w.T_feed - w.r)),
+            "offset_true": float(np.mean(w.T_feed_true - w.r)), "bias": float(np.mean(w.bias_feed))}
 
 
 def hold_table(factories: dict[str, Callable[[], Controller]], temperatures, seed: int,
@@ -77,14 +83,16 @@ def hold_table(factories: dict[str, Callable[[], Controller]], temperatures, see
     :func:`tcu_lib.study.experiments.controller_factories` gives them) at every temperature [degC].
 
     Returns one row per controller and temperature: ``controller``, ``T``, and :func:`hold_energy`'s
-    ``ratio``, ``heat``, ``cool``, ``need`` and ``tracking_true``; ``kwargs`` go to :func:`hold_energy`.
+    ``ratio``, ``heat``, ``cool``, ``need``, ``tracking_true``, ``offset``, ``offset_true`` and ``bias``;
+    ``kwargs`` go to :func:`hold_energy`.
     """
     rows = []
     for T in temperatures:
         for name, make in factories.items():
             h = hold_energy(make(), float(T), seed, **kwargs)
             rows.append({"controller": name, "T": float(T),
-                         **{k: h[k] for k in ("ratio", "heat", "cool", "need", "tracking_true")}})
+                         **{k: h[k] for k in ("ratio", "heat", "cool", "need", "tracking_true", "offset",
+                                               "offset_true", "bias")}})
     return pd.DataFrame(rows)
 
 
@@ -100,8 +108,8 @@ def noise_sweep(model: LinearModel, q1_over_R, T: float, seeds, *, horizon: int 
                 lam: float = LAMBDA, R: float | None = None, q2: float | None = None,
                 **kwargs) -> pd.DataFrame:
     r"""Hold energy of the linear MPC for filters with several :math:`q_1 / R` (R and :math:`q_2` of
-    ``model`` unless given, e.g. the deployed filter's for the paper's model, whose own R is near 0; the
-    MPC itself unchanged), averaged over ``seeds``.
+    ``model`` unless given, e.g. the deployed filter's for the paper's model, whose own R may sit on its
+    bound; the MPC itself unchanged), averaged over ``seeds``.
 
     Returns one row per ratio: ``q1``, ``q1/R``, ``K1`` and ``K2`` (the steady Kalman gain on
     :math:`x^1, x^2`), and the means of :func:`hold_energy`'s ``ratio``, ``heat``, ``cool`` and

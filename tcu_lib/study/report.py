@@ -1,7 +1,8 @@
 """Table 1 and the README's results block as text: Markdown, LaTeX (booktabs) and CSV, written atomically.
 
 Everything here renders numbers computed by :mod:`tcu_lib.study.experiments`; nothing is computed anew.
-Only ``make paper`` writes the README block (notebook 05 with ``update_readme``).
+The README's generated blocks lie between the markers below; :mod:`tcu_lib.study.prose` renders them from
+the results files, and only ``make paper`` writes them (notebooks 05-07 with ``update_readme``).
 """
 
 from __future__ import annotations
@@ -101,13 +102,21 @@ def write_results(folder: str | Path, table: pd.DataFrame, solver: pd.DataFrame 
     return out
 
 
-
 README_BEGIN = "<!-- results:begin (written by notebooks/05_experiments.ipynb; do not edit by hand) -->"
 README_END = "<!-- results:end -->"
 #: The markers of the sensitivity study's block (notebook 07).
 SENSITIVITY_BEGIN = ("<!-- sensitivity:begin (written by notebooks/07_sensitivity.ipynb; do not edit by "
                      "hand) -->")
 SENSITIVITY_END = "<!-- sensitivity:end -->"
+#: The markers of notebook 05's block "Does the paper's ordering hold on the simulated TCU?".
+ORDERING_BEGIN = "<!-- ordering:begin (written by notebooks/05_experiments.ipynb; do not edit by hand) -->"
+ORDERING_END = "<!-- ordering:end -->"
+#: The markers of notebook 05's check of the plausibility monitor's limit (The MPC).
+MONITOR_BEGIN = "<!-- monitor:begin (written by notebooks/05_experiments.ipynb; do not edit by hand) -->"
+MONITOR_END = "<!-- monitor:end -->"
+#: The markers of notebook 06's findings of the fault table (The MPC).
+FAULTS_BEGIN = "<!-- faults:begin (written by notebooks/06_robustness.ipynb; do not edit by hand) -->"
+FAULTS_END = "<!-- faults:end -->"
 
 
 def update_readme(readme: str | Path, block: str, begin: str = README_BEGIN, end: str = README_END) -> Path:
