@@ -145,23 +145,24 @@ def sensitivity_text(folder: str | Path) -> str:
     # ---- what changed and the reference grid -------------------------------------------------------------
     old = int(meta["old_seeds"])
     kept = int((changes.old == changes.holm).sum())
+    kept_decided = int(((changes.old == changes.holm) & (changes.holm != "undecided")).sum())
     lost = changes[(changes.old != "undecided") & (changes.holm == "undecided")]
     gained = changes[(changes.old == "undecided") & (changes.holm != "undecided")]
     decided = (changes.old != "undecided") & (changes.holm != "undecided")
     flipped = changes[decided & (changes.old != changes.holm)]
     via = changes[(changes.old != "undecided") & (changes["interval, old seeds"] == "undecided")]
-    lines += ["", f"**What changed.** Read as the map was read before ({old} plant seeds a cell, the "
-              f"percentile bootstrap), {int((changes.old != 'undecided').sum())} of the {cells} cells had a "
-              "verdict; now "
-              f"({seeds} seeds, {method}, Holm) {int((changes.holm != 'undecided').sum())} have one. "
-              f"{kept} cells kept their verdict, {len(lost)} lost it"
+    had, has = int((changes.old != "undecided").sum()), int((changes.holm != "undecided").sum())
+    lines += ["", f"**What changed.** Read as the map was read before (its first {old} plant seeds a cell, "
+              f"the percentile bootstrap), {had} of the {cells} cells had a verdict; now "
+              f"({seeds} seeds, {method}, Holm) {has} have one. "
+              f"{kept_decided} cells kept a verdict, {len(lost)} lost it"
               + (f" ({_cell_names(lost)})" if len(lost) else "")
               + f", {len(gained)} gained one"
               + (f" ({_cell_names(gained)})" if len(gained) else "")
-              + f", {len(flipped)} changed sign. Of the verdicts lost, "
-              f"{len(via.index.intersection(lost.index))} go already with the interval on the same {old} "
-              "seeds: the percentile bootstrap was too narrow for them; the rest go with the seeds and the "
-              "family correction."]
+              + f", {len(flipped)} changed sign and {kept - kept_decided} stayed undecided. Of the verdicts "
+              f"lost, {len(via.index.intersection(lost.index))} go already with the interval on the same "
+              f"{old} seeds: the percentile bootstrap was too narrow for them; the rest go with the seeds "
+              "and the family correction."]
     if cal is not None:
         lines += ["", _calibration_sentence(cal, meta, seeds)]
     if "agrees" in changes:
@@ -170,10 +171,13 @@ def sensitivity_text(folder: str | Path) -> str:
         differ = changes[~changes.agrees.astype(bool)]
         differs = [f"{r['row']} at {r['steps']} ({r['holm']} here, {r['reference holm']} there)"
                    for r in differ.to_dict("records")]
+        opposite = int(((changes.holm == "cheaper") & (changes["reference holm"] == "dearer")).sum()
+                       + ((changes.holm == "dearer") & (changes["reference holm"] == "cheaper")).sum())
         lines += ["", f"**Against the reference grid** ({nref} plant seeds a cell, the same cells): the "
                   f"map's verdict after Holm agrees in {len(agree)} of {cells} cells"
                   + (f"; it differs in {_join(differs, '; ')}" if differs else "")
-                  + ". Cell by cell (no correction) the verdicts agree in "
+                  + f". In {opposite} of them the two grids call a cell the opposite way (one cheaper, the "
+                  "other dearer). Cell by cell (no correction) the verdicts agree in "
                   f"{int(changes['agrees per cell'].astype(bool).sum())} of {cells}."]
     # ---- the delay hypothesis ------------------------------------------------------------------------------
     dd = delays[delays.delay != "1 s"]
