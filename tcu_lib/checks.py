@@ -10,13 +10,16 @@ from __future__ import annotations
 
 import math
 from collections.abc import Callable
-from typing import Any
+from typing import Any, TypeVar
 
 import numpy as np
 
 #: Relative tolerance of a time step against its period: far below any missing or repeated sample and
 #: above the decimal rounding of a time stamp written to a CSV file.
 STEP_RTOL = 1e-6
+
+
+S = TypeVar("S")
 
 
 def is_real(v: Any) -> bool:
@@ -95,3 +98,24 @@ expected uniform steps of 6 s
                          f"stamps{hint}")
     raise ValueError(f"{where}: column 't', {row(i)}: step of {d[i - 1]:g} s from the previous time stamp "
                      f"({t[i - 1]:g} s -> {t[i]:g} s); expected uniform steps of {period_s:g} s{hint}")
+
+
+def settings_or_keywords(cls: type[S], settings: S | None, options: dict[str, Any], caller: str) -> S:
+    """The settings object of ``caller``: ``settings`` (an instance of the dataclass ``cls``) or one built
+    from the keyword ``options``, never both.
+
+    Raises
+    ------
+    ValueError
+        Both given, or ``settings`` not a ``cls`` (the dataclass validates the keywords itself).
+    """
+    if settings is None:
+        return cls(**options)
+    if options:
+        raise ValueError(f"{caller}: give the settings either as settings= or as keywords, not both (got "
+                         f"settings and {sorted(options)})")
+    if not isinstance(settings, cls):
+        article = "an" if cls.__name__[0] in "AEIOUM" else "a"  # an MPCSettings, a TrainSettings
+        raise ValueError(f"{caller}: settings must be {article} {cls.__name__}, got "
+                         f"{type(settings).__name__}")
+    return settings

@@ -8,6 +8,8 @@
 * :mod:`~tcu_lib.control.estimators`: the state of each model (Kalman filter, NNARX history), and the
   disturbance model of the offset-free MPC;
 * :mod:`~tcu_lib.control.mpc`: the controller with its warm start and fallbacks (eqs. 17-18);
+  :mod:`~tcu_lib.control.mpc_settings`: its settings, validated in one place;
+  :mod:`~tcu_lib.control.attempts`: which starts a solve tries, and which result it keeps;
   :mod:`~tcu_lib.control.solution`: one solve's result; :mod:`~tcu_lib.control.ipopt`: solver options;
   :mod:`~tcu_lib.control.qp`: the linear MPC's QP on CasADi's QP solvers;
 * compiled solvers (C, built on first use): :mod:`~tcu_lib.control.compiled` for the lifted NNARX problem,
@@ -21,11 +23,12 @@ from .estimators import DisturbanceModel, HistoryEstimator, KalmanEstimator
 from .feasibility import FeasibleStep, largest_feasible_step, step_feasibility, trap_scan
 from .ipopt import STATUS_CODES
 from .mpc import INPUT_SNAP, MPC, RHO, SAFE_INPUT, snap_inputs
+from .mpc_settings import MPCSettings
 from .ocp import DERIVATIVES, FORMULATIONS
 from .solution import TERMINAL_TOL, MPCSolution
 
 __all__ = ["DERIVATIVES", "FORMULATIONS", "INPUT_SNAP", "MPC", "REACH_TOL", "RHO", "SAFE_INPUT",
            "STATUS_CODES", "TERMINAL_TOL", "DisturbanceModel", "Equilibrium", "EquilibriumSolver",
            "FeasibleStep",
-           "HistoryEstimator", "KalmanEstimator", "MPCSolution", "Unreachable", "equilibrium",
+           "HistoryEstimator", "KalmanEstimator", "MPCSettings", "MPCSolution", "Unreachable", "equilibrium",
            "largest_feasible_step", "snap_inputs", "stage_cost", "step_feasibility", "trap_scan"]

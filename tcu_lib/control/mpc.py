@@ -1,8 +1,10 @@
 r"""Economic MPC of the TCU (paper Section IV, eqs. 14-18) with the linear model or the NNARX.
 
-Length: about 750 lines, a third of them the documentation of the fallback policy below. The controller is
+Length: about 850 lines, a third of them the documentation of the fallback policy below. The controller is
 one state machine (warm start, last plan, fallback) and is kept in one class so that it reads in one place;
-the problem, its derivatives, the equilibrium and the estimators live in their own modules.
+its settings (:class:`~tcu_lib.control.mpc_settings.MPCSettings`), the attempt policy of a solve
+(:mod:`tcu_lib.control.attempts`), the problem, its derivatives, the equilibrium and the estimators live in
+their own modules.
 
 Equation numbers are the paper's: (14) stage cost, (15) economic equilibrium, (16) optimal control
 problem, (17)-(18) control law. The models: eq. (4)/(5) for :class:`~tcu_lib.models.linear.LinearModel`,
@@ -135,6 +137,8 @@ the shifted multipliers go to IPOPT as well (``warm_start_init_point``, ``mu_ini
 1e-9: the previous solution is already near the end of the central path). After a change of the target the
 multipliers are stale, so the shifted primal is solved cold and, with ``second_guess=True``, also the
 equilibrium-based guess (u = u_eq over the horizon); the lower cost wins (the NNARX problem is nonconvex).
+:mod:`tcu_lib.control.attempts` states the whole policy (starts, retries, time, multi-start), one function
+per rule.
 """
 
 from __future__ import annotations
@@ -148,10 +152,12 @@ import casadi as ca
 import numpy as np
 
 from .. import settings
-from ..checks import positive
-from ..events import Fallback, is_programming_error, resolve_strict
+from ..checks import positive, settings_or_keywords
+from ..events import Fallback, is_programming_error
 from ..models.linear import LinearModel
-from ..settings import HORIZON, LAMBDA, MODEL_PERIOD_S
+from ..settings import MODEL_PERIOD_S
+from . import attempts
+from .attempts import COLD, IPOPT, WARM, Attempt, Tally
 from .compiled import CompiledSolver
 from .cost import stage_cost
 from .equilibrium import Equilibrium, EquilibriumSolver
@@ -159,17 +165,14 @@ from .estimators import DisturbanceModel, HistoryEstimator, KalmanEstimator
 from .fastcall import BufferedFunction
 from .ipopt import IPOPT_QUIET, STATUS_CODES, SUCCESS_STATUSES
 from .linear_qp import CompiledQP
-from .ocp import DERIVATIVES, FORMULATIONS, OCP
+from .mpc_settings import RHO, SOLVERS, MPCSettings  # noqa: F401 - RHO, SOLVERS: this module's names too
+from .ocp import OCP
 from .prediction import PredictionModel
-from .qp import QP_SOLVERS, qp_status
 from .qp import qp_solver as build_qp_solver
+from .qp import qp_status
 from .solution import TERMINAL_TOL, MPCSolution
-from .starts import ParallelStarts, parallel_by_default, toward_target
+from .starts import ParallelStarts, toward_target
 
-#: NLP solvers of the lifted NNARX problem (:mod:`tcu_lib.control.compiled`).
-SOLVERS = ("ipopt", "compiled")
-#: Weight rho of the exact l1 penalty on the terminal slacks [K^2 per K]; see the module notes.
-RHO = 1.0e4
 #: Offset-free MPC's target calculation (module notes): the reference r' of eq. (14) whose equilibrium (15)
 #: has the output r - d_hat, to this tolerance [K], by at most TARGET_ITERATIONS fixed-point steps.
 TARGET_TOL = 1e-4
@@ -199,6 +202,16 @@ def _snap(v: float) -> float:
     return 0.0 if v < INPUT_SNAP else 1.0 if v > 1.0 - INPUT_SNAP else v
 
 
+class _Default:
+    """Marks ``horizon`` or ``lam`` of :class:`MPC` as not given (the settings' default applies)."""
+
+    def __repr__(self) -> str:
+        return "<default>"
+
+
+_DEFAULT: Any = _Default()
+
+
 class MPC:
     r"""Economic MPC of eqs. (14)-(18) with a :class:`~tcu_lib.models.linear.LinearModel` or an
     :class:`~tcu_lib.models.nnarx.NNARX` (the module notes describe the soft terminal constraint and the
@@ -208,76 +221,29 @@ class MPC:
     ----------
     model : LinearModel or NNARX
         The prediction model (``to_casadi()``, ``nx``, ``dt`` = 6 s).
-    horizon : int
-        :math:`N_p` (paper: 30); at least N for the NNARX.
-    lam : float
-        :math:`\lambda` of eq. (14) (paper: 50).
-    formulation : {"lifted", "multiple_shooting", "single_shooting"}
-        How eq. (16) is handed to IPOPT (the same problem; different speed).
-    terminal : {"soft", "hard"}
-        Terminal constraint of :meth:`step` and default of :meth:`solve`: exact l1 penalty, or equality.
-    rho : float
-        Weight of the l1 penalty [K^2 per K].
-    dual_warm_start : bool
-        Also pass the shifted multipliers to IPOPT (``warm_start_init_point``) while the target is unchanged.
-        False: the paper's primal warm start only.
-    second_guess : bool
-        After a change of the target also solve from the equilibrium guess and keep the lower cost.
-    multi_start : bool, optional
-        After a change of the target, and whenever the kept solution misses the target (relaxed terminal
-        constraint) or failed, also solve from a plan heading for the target at full power
-        (:func:`tcu_lib.control.starts.toward_target`); the lowest cost wins. Default: on for the NNARX
-        (a nonconvex problem), off for the linear model (a convex QP: one optimum).
-    max_iter : int
-        IPOPT ``max_iter`` per solve.
-    max_wall_time : float
-        IPOPT ``max_wall_time`` per solve [s] (a soft cap; the simulator enforces the 3 s budget). The second
-        guess is skipped when the first solve used more than half of it.
-    tol : float
-        IPOPT ``tol``.
-    r_range : (float, float), optional
-        References outside are clipped (event ``reference_out_of_range``). Default: the NNARX's training
-        output range (its scaling), unbounded for the linear model.
-    derivatives : {"hand", "casadi"}
-        Derivatives of the lifted NNARX problem: hand-written in matrix form (:mod:`tcu_lib.control.lifted`,
-        default) or CasADi's automatic ones (the same values; ``benchmarks/bench_mpc.py`` times both).
-    qp_solver : {None, "hpipm", "qpoases", "compiled"}
-        Linear model only: solve eq. (16), a convex QP, with this QP solver instead of IPOPT (one solve per
-        tick, no second guess): CasADi's hpipm or qpOASES (:mod:`tcu_lib.control.qp`), or the compiled
-        interior-point QP solver of :mod:`tcu_lib.control.linear_qp` (a condensed formulation only; needs
-        a C compiler; its own iteration limit :data:`~tcu_lib.control.linear_qp.MAX_ITER` and the MPC's
-        ``tol``; a solve that fails is repeated with IPOPT from the same guess, before any fallback).
-        None (default): IPOPT.
-    ipopt_options : dict, optional
-        Extra IPOPT options (names without the ``ipopt.`` prefix) for every solve.
-    solver : {"ipopt", "compiled"}
-        NLP solver of the lifted NNARX problem: IPOPT (default), or the compiled interior-point solver of
-        :mod:`tcu_lib.control.compiled` (the same KKT point, several times faster; needs a C compiler).
-        A warm compiled solve that fails (a stalled warm start) is repeated from the same plan with cold
-        multipliers, a cold one that fails with IPOPT from the same guess, before any fallback.
-        ``max_iter``, ``max_wall_time`` and ``ipopt_options`` apply to IPOPT; the compiled solver stops after
-        :data:`tcu_lib.control.compiled.MAX_ITER` iterations, with the same ``tol``. With it the equilibrium
-        of eq. (15) is solved by CasADi's SQP method (``EquilibriumSolver(nlp_solver="sqp")``: IPOPT's
-        solutions, a seventh of the time), so that no tick waits for IPOPT unless a solve fails.
-    parallel_starts : bool, optional
-        With ``solver="compiled"``: solve the starts known in advance (after a target change and at the first
-        tick: the shifted plan, the equilibrium guess, the plan toward the target) at once on threads
-        (:class:`~tcu_lib.control.starts.ParallelStarts`). The chosen plan is the same as one after the
-        other, unless a time limit acts (the second start is skipped after half of ``max_wall_time``, and
-        an IPOPT retry stops at ``max_wall_time``, both measured while the other starts share the CPUs);
-        only the tick is shorter. Default: on when a tick can have several starts (``multi_start`` or
-        ``second_guess``) and the process may use two CPUs or more, unless the environment sets
-        ``TCU_PARALLEL_STARTS=0`` (as the sweep's workers do: they occupy every CPU already).
-    disturbance : DisturbanceModel, optional
-        Offset-free MPC (module notes): the estimator of :meth:`make_estimator` also estimates an output
-        disturbance :math:`\hat d`, :meth:`step` takes :math:`[\hat x; \hat d]` and solves for
-        :math:`r - \hat d`. None (default): the paper's MPC.
-    strict : bool, optional
-        Re-raise programming errors from :meth:`step` instead of falling back (:mod:`tcu_lib.events`);
-        default the environment's ``TCU_STRICT``.
+    horizon, lam : optional
+        :math:`N_p` (paper: 30) and :math:`\lambda` of eq. (14) (paper: 50), also positional: fields of
+        :class:`~tcu_lib.control.mpc_settings.MPCSettings`.
+    settings : MPCSettings, optional
+        Every setting of the controller (horizon, weights, formulation, terminal constraint, solvers, starts,
+        limits, offset-free disturbance model; :class:`~tcu_lib.control.mpc_settings.MPCSettings` documents
+        each). Default: ``MPCSettings(horizon=horizon, lam=lam, **options)``.
+    **options
+        The other fields of :class:`~tcu_lib.control.mpc_settings.MPCSettings` as keywords (``terminal=``,
+        ``solver=``, ``qp_solver=``, ``disturbance=``, ...), instead of ``settings``.
+
+    Raises
+    ------
+    ValueError
+        An invalid setting (the message names the field), one that does not fit the model
+        (:meth:`MPCSettings.resolved`), or ``settings`` together with keywords.
 
     Attributes
     ----------
+    settings : MPCSettings
+        The settings in effect: those given, with the defaults that depend on the model filled in
+        (:meth:`MPCSettings.resolved`). ``MPC(model, settings=mpc.settings)`` builds the same controller.
+        Each field is also a read-only attribute of the MPC (``mpc.horizon``, ``mpc.lam``, ...).
     period_s : int
         6 [s]: the simulator calls :meth:`step` every 6 s.
     event : str
@@ -310,72 +276,16 @@ class MPC:
                   "terminal_violation", "terminal_relaxed", "defect", "lam_terminal", "n_solves", "r_used",
                   "y_eq", "u_eq_heat", "u_eq_cool", "reachable", "y_pred")
 
-    def __init__(self, model, horizon: int = HORIZON, lam: float = LAMBDA, *, formulation: str = "lifted",
-                 terminal: str = "soft", rho: float = RHO, dual_warm_start: bool = True,
-                 second_guess: bool = True, multi_start: bool | None = None, max_iter: int = 1000,
-                 max_wall_time: float = 2.5,
-                 tol: float = 1e-8, r_range: tuple[float, float] | None = None,
-                 derivatives: str = "hand", qp_solver: str | None = None, ipopt_options: dict | None = None,
-                 solver: str = "ipopt", parallel_starts: bool | None = None, strict: bool | None = None,
-                 disturbance: DisturbanceModel | None = None):
+    def __init__(self, model, horizon: int = _DEFAULT, lam: float = _DEFAULT, *,
+                 settings: MPCSettings | None = None, **options: Any) -> None:
         self.m = PredictionModel(model)
         self.model = model
-        if disturbance is not None and not isinstance(disturbance, DisturbanceModel):
-            raise ValueError(f"MPC: disturbance must be a DisturbanceModel or None, got {disturbance!r}")
-        self.disturbance = disturbance
-        if disturbance is not None and isinstance(model, LinearModel):
-            KalmanEstimator(model, disturbance=disturbance)  # an undetectable disturbance fails here
-        if not isinstance(horizon, int | np.integer) or isinstance(horizon, bool) or horizon < 1:
-            raise ValueError(f"MPC: horizon must be an integer >= 1, got {horizon!r}")
-        if self.m.kind == "nnarx" and horizon < self.m.N:
-            raise ValueError(f"MPC: horizon must be >= N = {self.m.N} for the NNARX (its terminal state, eq. "
-                             f"7, holds the last N planned inputs and outputs), got {horizon!r}")
-        if formulation not in FORMULATIONS:
-            raise ValueError(f"MPC: formulation must be one of {FORMULATIONS}, got {formulation!r}")
-        if terminal not in ("soft", "hard"):
-            raise ValueError(f"MPC: terminal must be 'soft' or 'hard', got {terminal!r}")
-        if not isinstance(max_iter, int | np.integer) or isinstance(max_iter, bool) or max_iter < 1:
-            raise ValueError(f"MPC: max_iter must be an integer >= 1, got {max_iter!r}")
-        self.horizon, self.lam = int(horizon), positive(lam, "MPC: lam", allow_zero=True)
-        self.formulation, self.terminal = formulation, terminal
-        self.rho = positive(rho, "MPC: rho")
-        self.dual_warm_start, self.second_guess = bool(dual_warm_start), bool(second_guess)
-        # the linear model's problem is a convex QP: another start cannot find a better optimum
-        self.multi_start = (self.m.kind == "nnarx") if multi_start is None else bool(multi_start)
-        self.max_iter = int(max_iter)
-        self.max_wall_time = positive(max_wall_time, "MPC: max_wall_time")
-        self.tol = positive(tol, "MPC: tol")
-        r_range = self.m.default_r_range if r_range is None else r_range
-        try:
-            lo, hi = (float(v) for v in r_range)
-        except (TypeError, ValueError):
-            raise ValueError(f"MPC: r_range must be (low, high), got {r_range!r}") from None
-        if not lo < hi:
-            raise ValueError(f"MPC: r_range must be (low, high) with low < high, got {r_range!r}")
-        self.r_range = (lo, hi)
-        if derivatives not in DERIVATIVES:
-            raise ValueError(f"MPC: derivatives must be one of {DERIVATIVES}, got {derivatives!r}")
-        self.derivatives = derivatives
-        self.strict = resolve_strict(strict)
+        given = {k: v for k, v in (("horizon", horizon), ("lam", lam)) if v is not _DEFAULT} | options
+        settings = settings_or_keywords(MPCSettings, settings, given, "MPC")
+        self.settings = s = settings.resolved(self.m)
         self.period_s = float(model.dt)  # the model's period (the paper's 6 s)
-
-        if qp_solver is not None and self.m.kind != "linear":
-            raise ValueError(f"MPC: qp_solver applies to the linear model (eq. 16 with eq. 4 is a QP); the "
-                             f"NNARX problem is a nonconvex NLP, got qp_solver={qp_solver!r}")
-        if qp_solver is not None and qp_solver not in QP_SOLVERS:
-            raise ValueError(f"MPC: qp_solver must be one of {QP_SOLVERS} or None, got {qp_solver!r}")
-        if qp_solver == "compiled" and formulation == "multiple_shooting":
-            raise ValueError("MPC: qp_solver='compiled' solves the condensed QP (formulation 'lifted' or "
-                             "'single_shooting'), got formulation 'multiple_shooting'")
-        self.qp_solver = qp_solver
-        if solver not in SOLVERS:
-            raise ValueError(f"MPC: solver must be one of {SOLVERS}, got {solver!r}")
-        if solver == "compiled" and not (self.m.kind == "nnarx" and formulation == "lifted"):
-            raise ValueError(f"MPC: solver='compiled' solves the lifted NNARX problem only (model NNARX, "
-                             f"formulation 'lifted'), got a {self.m.kind} model with formulation "
-                             f"{formulation!r}")
-        self.solver = solver
-        self.ocp = OCP(self.m, self.horizon, self.lam, formulation, derivatives)
+        formulation, solver, qp_solver = s.formulation, s.solver, s.qp_solver
+        self.ocp = OCP(self.m, self.horizon, self.lam, formulation, s.derivatives)
         self._evaluate = BufferedFunction(self.ocp.evaluate)  # a plan's outputs and costs, numpy in and out
         # bound_relax_factor 0: by default IPOPT relaxes every bound by 1e-8; with ~60 inputs at a bound that
         # moves the terminal state by ~5e-7 K (measured against an exact QP solver). Unrelaxed, u stays inside
@@ -387,7 +297,7 @@ class MPC:
             # eq. (16) with eq. (4) is a QP: constant Hessian and Jacobians, evaluated once per solve
             cold.update({"ipopt.hessian_constant": "yes", "ipopt.jac_c_constant": "yes",
                          "ipopt.jac_d_constant": "yes"})
-        cold.update({f"ipopt.{k}": v for k, v in (ipopt_options or {}).items()})
+        cold.update({f"ipopt.{k}": v for k, v in (s.ipopt_options or {}).items()})
         cold.update(self.ocp.options)  # hand-written derivatives (lifted NNARX)
         # warm: start from the shifted primal-dual point, near the end of the previous central path
         # (mu_init and pushes 1e-9: measured in the closed loop of benchmarks/bench_mpc.py, 1e-4/1e-6 took
@@ -395,10 +305,11 @@ class MPC:
         warm = {**cold, "ipopt.warm_start_init_point": "yes", "ipopt.mu_init": 1e-9,
                 **{f"ipopt.warm_start_{k}": 1e-9 for k in ("bound_push", "bound_frac", "slack_bound_push",
                                                             "slack_bound_frac", "mult_bound_push")}}
-        warm.update({f"ipopt.{k}": v for k, v in (ipopt_options or {}).items()})
+        warm.update({f"ipopt.{k}": v for k, v in (s.ipopt_options or {}).items()})
         tag = f"mpc_{self.m.kind}_{formulation}"
         self._solver_warm: Any
         self._solver_cold: Any
+        self._ipopt_cold: Any = None  # IPOPT cold: the compiled solvers' fallback (attempts.IPOPT)
         if qp_solver is not None:
             # a convex QP: one optimum, so no warm start of multipliers and no second start
             if qp_solver == "compiled":
@@ -406,28 +317,20 @@ class MPC:
                 self._solver_cold = CompiledQP(self.ocp, tol=self.tol)
             else:
                 self._solver_cold = build_qp_solver(f"{tag}_{qp_solver}", qp_solver, self.ocp.nlp)
-            self._solver_warm, self.second_guess, self.multi_start = None, False, False
+            self._solver_warm = None  # (and no second guess or multi-start: MPCSettings.resolved)
         else:
             self._ipopt_cold = ca.nlpsol(f"{tag}_cold", "ipopt", self.ocp.nlp, cold)  # also the fallback
             self._solver_cold = self._ipopt_cold
             self._solver_warm = (ca.nlpsol(f"{tag}_warm", "ipopt", self.ocp.nlp, warm)
-                                 if dual_warm_start and solver == "ipopt" else None)
+                                 if s.dual_warm_start and solver == "ipopt" else None)
             if solver == "compiled":
                 compiled = CompiledSolver(self.ocp, tol=self.tol, warm=False)
                 self._solver_cold = compiled
-                self._solver_warm = (CompiledSolver(self.ocp, tol=self.tol, warm=True) if dual_warm_start
+                self._solver_warm = (CompiledSolver(self.ocp, tol=self.tol, warm=True) if s.dual_warm_start
                                      else None)
                 self.ocp.fast_outputs = compiled.outputs  # rollouts of the guesses, compiled
-        if parallel_starts is None:  # on where a tick can have more than one start to solve
-            parallel_starts = (solver == "compiled" and (self.multi_start or self.second_guess)
-                               and parallel_by_default())
-        if not isinstance(parallel_starts, bool | np.bool_):
-            raise ValueError(f"MPC: parallel_starts must be True, False or None, got {parallel_starts!r}")
-        if parallel_starts and solver != "compiled":
-            raise ValueError("MPC: parallel_starts needs solver='compiled' (the starts run on copies of "
-                             "the compiled solver)")
         self._parallel = (ParallelStarts(lambda: CompiledSolver(self.ocp, tol=self.tol, warm=False))
-                          if parallel_starts else None)
+                          if s.parallel_starts else None)
         # the compiled NN-MPC keeps IPOPT out of its ticks: eq. (15) on CasADi's SQP (IPOPT's solutions, a
         # seventh of the time; IPOPT only where it fails)
         self._eq_solver = EquilibriumSolver(self.m, self.lam,
@@ -441,6 +344,93 @@ class MPC:
         #: heater delivers less than learnt (its plan is of the heater's effective duty)
         self._u_top: np.ndarray | None = None
         self.reset()
+
+    # -- the settings, read-only (MPCSettings documents each) ----------------------------------------------
+    @property
+    def horizon(self) -> int:
+        """:math:`N_p` [steps]."""
+        return self.settings.horizon
+
+    @property
+    def lam(self) -> float:
+        """:math:`\\lambda` of eq. (14)."""
+        return self.settings.lam
+
+    @property
+    def formulation(self) -> str:
+        """How eq. (16) is handed to the solver."""
+        return self.settings.formulation
+
+    @property
+    def terminal(self) -> str:
+        """Terminal constraint of :meth:`step`: "soft" or "hard"."""
+        return self.settings.terminal
+
+    @property
+    def rho(self) -> float:
+        """Weight of the l1 penalty on the terminal slacks [K^2 per K]."""
+        return self.settings.rho
+
+    @property
+    def dual_warm_start(self) -> bool:
+        """The shifted multipliers go to the solver while the target is unchanged."""
+        return self.settings.dual_warm_start
+
+    @property
+    def second_guess(self) -> bool:
+        """After a change of the target also the equilibrium guess."""
+        return self.settings.second_guess
+
+    @property
+    def multi_start(self) -> bool:
+        """Also the plan heading for the target (resolved: never None)."""
+        return bool(self.settings.multi_start)
+
+    @property
+    def max_iter(self) -> int:
+        """IPOPT ``max_iter`` per solve."""
+        return self.settings.max_iter
+
+    @property
+    def max_wall_time(self) -> float:
+        """IPOPT ``max_wall_time`` per solve [s]."""
+        return self.settings.max_wall_time
+
+    @property
+    def tol(self) -> float:
+        """The solvers' ``tol``."""
+        return self.settings.tol
+
+    @property
+    def r_range(self) -> tuple[float, float]:
+        """References outside are clipped [degC] (resolved: never None)."""
+        assert self.settings.r_range is not None  # MPCSettings.resolved
+        return self.settings.r_range
+
+    @property
+    def derivatives(self) -> str:
+        """Derivatives of the lifted NNARX problem: "hand" or "casadi"."""
+        return self.settings.derivatives
+
+    @property
+    def qp_solver(self) -> str | None:
+        """The linear MPC's QP solver, or None (IPOPT)."""
+        return self.settings.qp_solver
+
+    @property
+    def solver(self) -> str:
+        """NLP solver of the lifted NNARX problem: "ipopt" or "compiled"."""
+        return self.settings.solver
+
+    @property
+    def strict(self) -> bool:
+        """Programming errors in :meth:`step` propagate (resolved: never None)."""
+        return bool(self.settings.strict)
+
+    @property
+    def disturbance(self) -> DisturbanceModel | None:
+        """The disturbance model of the offset-free MPC, or None."""
+        return self.settings.disturbance
 
     # -- state of the controller --------------------------------------------------------------------------
     def reset(self) -> None:
@@ -576,107 +566,93 @@ class MPC:
         if self._bounds is None or self._bounds[0] != hard or self._bounds[1] is not eq:
             self._bounds = (hard, eq, *ocp.bounds(hard, eq, top))  # the same on every tick of one target
         lbx, ubx = self._bounds[2], self._bounds[3]
-        # an attempt: (label, solver, primal guess, multipliers of the bounds and of the constraints or None)
-        Attempt = tuple[str, Any, np.ndarray, np.ndarray | None, np.ndarray | None]
 
-        def cold() -> Attempt:
-            return "cold", self._solver_cold, ocp.guess(x, np.tile(eq.u, (Np, 1)), eq, hard, top), None, None
-
-        def heading() -> Attempt:
-            U = toward_target(ocp, self.m, x, eq, top)
-            return "toward_target", self._solver_cold, ocp.guess(x, U, eq, hard, top), None, None
-
-        prev = self._warm
-        attempts: list[Attempt]
+        # the attempt policy (tcu_lib.control.attempts): the first starts, then retries, a second chance
+        # after a failed dual warm start and the start heading for the target, while time is left
         own_starts = initial is None  # the controller chooses its starts (an explicit one is used alone)
-        target_changed = True
-        if (own_starts and prev is not None and prev.terminal == terminal
-                and prev.cost_weight == cost_weight and prev.equilibrium is not None):
-            if setpoint is None:
-                same_target = ((prev.equilibrium is eq or np.array_equal(prev.equilibrium.x, eq.x))
-                               and prev.r == r)
-            else:
-                same_target = prev.setpoint == setpoint
-            target_changed = not same_target
-            w_s, lx_s, lg_s = ocp.shift(prev, x, eq)
-            if same_target and self._solver_warm is not None:
-                attempts = [("shifted+dual", self._solver_warm, w_s, lx_s, lg_s)]
-            else:
-                attempts = [("shifted", self._solver_cold, w_s, None, None)]
-            if not same_target and self.second_guess:
-                attempts.append(cold())  # after a target change the shifted plan aims at the old target
-        elif isinstance(initial, np.ndarray):
-            attempts = [("given", self._solver_cold, ocp.guess(x, initial, eq, hard, top), None, None)]
-        else:
-            attempts = [cold()]
+        prev = attempts.usable_warm_start(self._warm, terminal, cost_weight) if own_starts else None
+        target_changed = prev is None or not attempts.same_target(prev, eq, r, setpoint)
+        shifted = ocp.shift(prev, x, eq) if prev is not None else None
 
-        best: MPCSolution | None = None
-        total_iter, n_solves = 0, 0
-        tried: list[str] = []
-        reached: list[str] = []  # starts whose solution meets the terminal equality
-        headed = not (own_starts and self.multi_start)
+        def start(label: str) -> Attempt:
+            """The attempt of one start (:data:`attempts.START_ROLES`), its guess built now."""
+            role = attempts.START_ROLES[label]
+            if label in ("shifted+dual", "shifted"):
+                assert shifted is not None  # first_starts names them only with a previous solution
+                w_s, lx_s, lg_s = shifted
+                return Attempt(label, role, w_s, lx_s, lg_s) if role == WARM else Attempt(label, role, w_s)
+            if label == "cold":
+                U = np.tile(eq.u, (Np, 1))  # u = u_eq over the horizon
+            elif label == "given":
+                U = initial
+            else:
+                U = toward_target(ocp, self.m, x, eq, top)
+            return Attempt(label, role, ocp.guess(x, U, eq, hard, top))
 
-        def arguments(w0, lx0, lg0) -> dict[str, Any]:
-            args: dict[str, Any] = {"x0": w0, "p": p, "lbx": lbx, "ubx": ubx, "lbg": 0.0, "ubg": 0.0}
-            if lx0 is not None:
-                args.update(lam_x0=lx0, lam_g0=lg0)
+        queue = [start(label) for label in attempts.first_starts(
+            prev is not None, not target_changed, given=isinstance(initial, np.ndarray),
+            has_warm_solver=self._solver_warm is not None, second_guess=self.second_guess)]
+        headed = not (own_starts and self.multi_start)  # the heading start: not wanted, or queued
+
+        def arguments(a: Attempt) -> dict[str, Any]:
+            args: dict[str, Any] = {"x0": a.w0, "p": p, "lbx": lbx, "ubx": ubx, "lbg": 0.0, "ubg": 0.0}
+            if a.lam_x0 is not None:
+                args.update(lam_x0=a.lam_x0, lam_g0=a.lam_g0)
             return args
 
         # after a target change (and at the first tick) the starts are known in advance and independent:
         # solved at once on the compiled solver's copies, their results taken below in the same order
-        head = heading() if not headed and target_changed and self._parallel is not None else None
-        first = [a for a in attempts + ([head] if head is not None else []) if a[1] is self._solver_cold]
-        prefetched = (self._parallel.run([(a[0], arguments(*a[2:])) for a in first])
-                      if self._parallel is not None and len(first) > 1 else {})
-        while attempts:
-            if n_solves and time.perf_counter() - t0 > 0.5 * self.max_wall_time:
+        head = (start("toward_target") if not headed and target_changed and self._parallel is not None
+                else None)
+        batch = attempts.parallel_batch(queue, head)
+        prefetched = (self._parallel.run([(a.label, arguments(a)) for a in batch])
+                      if self._parallel is not None and len(batch) > 1 else {})
+        solvers = {WARM: self._solver_warm, COLD: self._solver_cold, IPOPT: self._ipopt_cold}
+        tally = Tally()
+        while queue:
+            if not attempts.time_left(time.perf_counter() - t0, tally.n_solves, self.max_wall_time):
                 break  # no time left for a second guess
-            label, solver, w0, lx0, lg0 = attempts.pop(0)
-            future = prefetched.pop(label, None) if solver is self._solver_cold else None
-            try:
-                if future is not None:
-                    sol, stats = future.result()
-                else:
-                    sol = solver(**arguments(w0, lx0, lg0))
-                    stats = solver.stats()
-                if self.qp_solver is not None and self.qp_solver != "compiled":
-                    status, iters = qp_status(stats)
-                else:
-                    status, iters = str(stats["return_status"]), int(stats["iter_count"])
-            except RuntimeError:  # CasADi raises when a function evaluation fails inside IPOPT
-                sol, status, iters = None, "exception", 0
-            n_solves += 1
-            total_iter += iters
-            cand = self._unpack(sol, status, iters, p, eq, terminal, x, r, label, cost_weight)
-            tried.append(label)
-            if cand.success and cand.terminal_violation <= TERMINAL_TOL:
-                reached.append(label)
-            if best is None or (cand.success and (not best.success or cand.nlp_objective < best.nlp_objective
-                                                  - 1e-9 * (1.0 + abs(best.nlp_objective)))):
-                best = cand
-            if isinstance(solver, CompiledSolver | CompiledQP) and not cand.success:
-                # a compiled solver did not converge, before anything else: a warm solve again from the
-                # same plan with cold multipliers (a jammed warm start, ip_warm_start_stalled), a cold one
-                # (NNARX, or the linear model's QP, which is always cold) with IPOPT from the same guess
-                retry = ((f"{label}/cold", self._solver_cold) if solver is self._solver_warm
-                         else (f"{label}/ipopt", self._ipopt_cold))
-                attempts.insert(0, (*retry, w0, None, None))
-            elif label.split("/")[0] == "shifted+dual" and not cand.success and self.second_guess:
-                attempts.append(cold())  # the dual warm start failed: try once more from the cold guess
-            if not attempts and not headed and (target_changed or not best.success or best.terminal_relaxed):
+            a = queue.pop(0)
+            solver = solvers[a.role]
+            future = prefetched.pop(a.label, None) if a.role == COLD else None
+            cand = self._attempt(solver, future, arguments, a, p, eq, terminal, x, r, cost_weight)
+            tally.add(cand)
+            again = attempts.retry(a, cand.success, isinstance(solver, CompiledSolver | CompiledQP))
+            if again is not None:
+                queue.insert(0, again)  # a compiled solver did not converge: before anything else
+            elif attempts.second_chance(a.label, cand.success, self.second_guess):
+                queue.append(start("cold"))  # the dual warm start failed: once more from the cold guess
+            assert tally.best is not None  # the first attempt always runs
+            if not queue and not headed and attempts.wants_heading(target_changed, tally.best):
                 # nonconvex NNARX problem: also start from a plan heading for the target at full power
                 headed = True
-                attempts.append(head if head is not None else heading())
+                queue.append(head if head is not None else start("toward_target"))
         # a start left unused (no time left) finishes in the background: its copy is reused only once it
         # has returned (ParallelStarts.run waits), and the tick does not wait for it
-        assert best is not None  # the first attempt always runs
-        best.iterations, best.n_solves = total_iter, n_solves
-        best.starts, best.reached_by = tuple(tried), tuple(reached)
+        best = tally.result()
         best.setpoint = math.nan if setpoint is None else float(setpoint)
         best.solve_time = time.perf_counter() - t0
         self._warm = best if best.success else None  # a failure leaves no stale warm start behind
         self.last = best
         return best
+
+    def _attempt(self, solver, future, arguments, a: Attempt, p, eq, terminal, x, r,
+                 cost_weight) -> MPCSolution:
+        """One attempt: ``solver`` from its initial point (or the result of its parallel solve,
+        ``future``), unpacked; a CasADi error inside the solver is a failed solve (status "exception")."""
+        try:
+            if future is not None:
+                sol, stats = future.result()
+            else:
+                sol = solver(**arguments(a))
+                stats = solver.stats()
+            if self.qp_solver is not None and self.qp_solver != "compiled":
+                status, iters = qp_status(stats)
+            else:
+                status, iters = str(stats["return_status"]), int(stats["iter_count"])
+        except RuntimeError:  # CasADi raises when a function evaluation fails inside IPOPT
+            sol, status, iters = None, "exception", 0
+        return self._unpack(sol, status, iters, p, eq, terminal, x, r, a.label, cost_weight)
 
     def _failed(self, status: str, t0: float, x, r, terminal, eq) -> MPCSolution:
         """A failed solution (no solve made); the warm start is discarded."""

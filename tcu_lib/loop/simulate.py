@@ -10,7 +10,9 @@ The loop, once per simulated second ``t`` (paper Section V: the analog input is 
     y = plant.step(*ud)                              # 1 s of physics
 
 around which injected faults (:mod:`tcu_lib.loop.faults`) change what the sensors read, what the plant
-does, the reference and the controller's outcome.
+does, the reference and the controller's outcome. The controller tick itself, estimator and controller under
+the real-time rules below, is :class:`~tcu_lib.loop.tick.ControllerTick` (``out = tick.step(y, r)``); the
+loop adds the plant, the modulator, the faults, the monitor and the delay.
 
 Timing convention (the log schema of :mod:`tcu_lib.data.schema`): the row at time ``t`` holds the
 measurement ``y(t)`` taken at ``t``, the analog input ``u(t)`` applied over ``[t, t+1)``, its digital form and
@@ -20,18 +22,19 @@ Real-time rules (paper Section V): a tick whose estimation and control together 
 ``budget_s`` (wall time: the estimator's as measured, plus the controller's own ``info["solve_time"]`` when it
 reports one, else as measured), that raises, or that returns a non-finite or out-of-range input is
 discarded and the previous input is kept; the event is logged in the ``event`` column, flagged in the
-``fallback`` column (:class:`tcu_lib.events.Fallback`) and the experiment carries on. IPOPT checks its own
+``fallback`` column (:class:`tcu_lib.events.Fallback`) and the experiment carries on (:mod:`tcu_lib.loop.
+tick`). IPOPT checks its own
 time limit only between iterations, so this check is what enforces the budget. In strict mode
 (:mod:`tcu_lib.events`) a programming error raised by the estimator or the controller stops the run.
 
-An injected ``solver_failure`` models a controller computer that does not run at all during the fault:
-neither the estimator nor the controller is called, and the previous input is kept.
+An injected ``solver_failure`` fails inside the step of a controller with a solver (the MPC's
+``solver_fault`` hook: its own fallback runs); a controller without one (the PI) is not called at all during
+the fault and the previous input is kept (:mod:`tcu_lib.loop.tick`).
 """
 
 from __future__ import annotations
 
 import math
-import time
 from collections.abc import Callable, Sequence
 from typing import Any
 
@@ -39,12 +42,14 @@ import numpy as np
 import pandas as pd
 from tqdm.auto import tqdm
 
-from ..events import Fallback, is_programming_error, resolve_strict
+from ..events import Fallback
 from ..protocols import Controller, Estimator, Plant
-from ..settings import BUDGET_S, SAFE_INPUT
+from ..settings import BUDGET_S
 from .faults import Fault, FaultInjector
-from .modulation import BOUND_TOL, DeltaModulator
+from .modulation import DeltaModulator
 from .monitor import PlausibilityMonitor
+from .tick import ControllerTick, check_budget
+from .tick import validate_input as _validate_input  # noqa: F401 - the name tests/test_simulate.py imports
 
 #: Delay settings: no delay, the measured tick time rounded up to the next 1 s modulator tick, or an int [s].
 DELAY_MODES = ("none", "measured")
@@ -56,24 +61,6 @@ def _delay_seconds(delay: str | int, solve_time: float) -> int:
     if delay == "measured":
         return int(math.ceil(solve_time)) if np.isfinite(solve_time) and solve_time > 0 else 0
     return int(delay)
-
-
-def _validate_input(u: Any) -> tuple[float, float]:
-    if type(u) is tuple and len(u) == 2:  # what the PI and the MPC return: a pair of floats
-        a, b = u
-        # already inside [0, 1] (and not -0.0, whose clip is numpy's business): the clip below is the identity
-        if (type(a) is float and type(b) is float and 0.0 <= a <= 1.0 and 0.0 <= b <= 1.0
-                and math.copysign(1.0, a) > 0.0 and math.copysign(1.0, b) > 0.0):
-            return a, b
-    arr = np.asarray(u, dtype=float).reshape(-1)
-    if arr.shape != (2,):
-        raise ValueError(f"controller returned {arr.shape[0]} inputs, expected 2 (u_heat, u_cool)")
-    if not np.all(np.isfinite(arr)):
-        raise ValueError(f"controller returned a non-finite input {arr.tolist()}")
-    if np.any(arr < -BOUND_TOL) or np.any(arr > 1 + BOUND_TOL):
-        raise ValueError(f"controller returned an input outside [0, 1]: {arr.tolist()}")
-    arr = np.clip(arr, 0.0, 1.0)
-    return float(arr[0]), float(arr[1])
 
 
 def run_closed_loop(plant: Plant, controller: Controller,
@@ -138,8 +125,7 @@ def run_closed_loop(plant: Plant, controller: Controller,
     if not (delay in DELAY_MODES or (isinstance(delay, int | np.integer) and 0 <= delay < period)):
         raise ValueError(f"run_closed_loop: delay must be one of {DELAY_MODES} or an int in [0, {period}), "
                          f"got {delay!r}")
-    if budget_s is not None and not (np.isfinite(budget_s) and budget_s > 0):
-        raise ValueError(f"run_closed_loop: budget_s must be positive (or None), got {budget_s!r}")
+    check_budget(budget_s, "run_closed_loop")
     if callable(reference):
         r_of_t = reference
     else:
@@ -147,15 +133,13 @@ def run_closed_loop(plant: Plant, controller: Controller,
         if len(r_arr) < duration_s:
             raise ValueError(f"run_closed_loop: reference has {len(r_arr)} values, need {duration_s}")
         r_of_t = lambda t: float(r_arr[int(t)])
-    strict = resolve_strict(strict)
-    estimator = controller.make_estimator() if estimator is None else estimator
     modulator = modulator or DeltaModulator(("heat", "cool"))
     injector = FaultInjector(faults)
     if monitor is not None:
         monitor.reset()
 
-    u = _validate_input(u_init)  # input acting now
-    u_prev = u  # input kept at the last controller tick
+    tick = ControllerTick(controller, estimator, budget_s=budget_s, strict=strict, u_init=u_init)
+    u = tick.u_prev  # input acting now
     pending: list[tuple[int, tuple[float, float]]] = []  # (time it takes effect, input)
     rows: list[dict] = []
     y_plant = plant.measurement
@@ -177,74 +161,15 @@ def run_closed_loop(plant: Plant, controller: Controller,
                 flags |= Fallback.IMPLAUSIBLE_MEASUREMENT
         if k % period == 0:
             # ---- controller tick: x = estimator.step(y, u_prev); u_new = controller.step(x, r) ------------
-            keep = pending[-1][1] if pending else u  # the input that would act without this tick
-            injected = injector.solver_outcome(t)
-            if injected == "failure" and hasattr(controller, "solver_fault"):
-                # a controller with a solver (the MPC) fails inside its own step: its fallback runs
-                setattr(controller, "solver_fault", True)  # noqa: B010 - an optional hook of the MPC
-                injected = "inside"
-            if safe:  # no plausible sensor: the estimator coasts, the controller is skipped
-                estimator.step(math.nan, np.array(u_prev))
-                u_new, solve_time, injected = SAFE_INPUT, 0.0, "skipped"
-                events.append("monitor: controller skipped, safe input (0, 0)")
-                flags |= Fallback.SAFE_INPUT
-            elif injected == "failure":  # no solver to fail (the PI): the call fails, nothing of it to log
-                u_new, solve_time = keep, 0.0
-                events.append("controller_error: RuntimeError: injected solver failure (fault); previous "
-                              "input kept")
-                flags |= Fallback.CONTROLLER_ERROR
-            else:
-                t0 = time.perf_counter()
-                failed, estimated, error, t1 = False, False, "", t0
-                try:
-                    x = estimator.step(y_ctrl, np.array(u_prev))
-                    estimated, t1 = True, time.perf_counter()
-                    u_new = _validate_input(controller.step(x, r))
-                except Exception as exc:  # a controller never crashes the experiment (but see strict)
-                    if strict and is_programming_error(exc):
-                        raise
-                    u_new, failed = keep, True
-                    bug = is_programming_error(exc)
-                    flags |= Fallback.PROGRAMMING_ERROR if bug else Fallback.CONTROLLER_ERROR
-                    error = (f"{'programming_error' if bug else 'controller_error'}: {type(exc).__name__}: "
-                             f"{exc}{'' if estimated else ' (in the estimator)'}; previous input kept")
-                t2 = time.perf_counter()
-                # the tick's time: the estimator's, plus the controller's as it reports it (a solver's own
-                # clock) or as measured here
-                reported = (controller.info or {}).get("solve_time", math.nan) if not failed else math.nan
-                solve_time = (t1 - t0) + (float(reported) if math.isfinite(reported) else t2 - t1)
-                if estimated:  # the estimator's record of this tick
-                    if estimator.event:
-                        events.append(estimator.event)
-                    flags |= estimator.fallback
-                    info.update(estimator.info)
-                if failed:  # a failed call leaves the controller's record of an earlier tick: not logged
-                    events.append(error)
-                else:
-                    info.update(controller.info)
-                    if controller.event:
-                        events.append(controller.event)
-                    flags |= controller.fallback
-                    if "solve_time" in info:
-                        info["solve_time"] = solve_time  # the whole tick, as the budget sees it
-            if injected == "inside":
-                setattr(controller, "solver_fault", False)  # noqa: B010
-            discarded = injected in ("failure", "skipped") or failed
-            if not discarded and injected == "timeout":
-                events.append("budget_overrun: injected solver timeout (fault), previous input kept")
-                flags |= Fallback.BUDGET_OVERRUN
-                u_new = keep
-            elif not discarded and budget_s is not None and solve_time > budget_s:
-                events.append(f"budget_overrun: {solve_time:.3f} s > {budget_s} s, previous input kept")
-                flags |= Fallback.BUDGET_OVERRUN
-                u_new = keep
-            controller.applied(u_new)
-            u_prev = u_new
-            t_eff = t + _delay_seconds(delay, solve_time)
+            out = tick.step(y_ctrl, r, safe=safe, fault=injector.solver_outcome(t))
+            events += out.events
+            flags |= out.fallback
+            info = out.info
+            t_eff = t + _delay_seconds(delay, out.solve_time)
             # a newer input supersedes older ones that would take effect at the same time or later (a slow
             # solve followed by a fast one); the pending effect times stay increasing
             pending = [p for p in pending if p[0] < t_eff]
-            pending.append((t_eff, u_new))
+            pending.append((t_eff, out.u))
         while pending and pending[0][0] <= t:
             u = pending.pop(0)[1]
         # ---- modulator and plant: ud = modulator.step(u); y = plant.step(ud) ---------------------------

@@ -5,7 +5,7 @@
   state-space step and its native CasADi export;
 * :mod:`~tcu_lib.models.nnarx.sampling`: the random training subsequences (TBPTT);
 * :mod:`~tcu_lib.models.nnarx.losses`: eq. (13), one-step and free run, and the stability penalty;
-* :mod:`~tcu_lib.models.nnarx.training`: :func:`train`;
+* :mod:`~tcu_lib.models.nnarx.training`: :func:`train` and its :class:`TrainSettings`;
 * :mod:`~tcu_lib.models.nnarx.serialization`: the JSON model file.
 """
 
@@ -14,8 +14,8 @@ from .model import NNARX
 from .sampling import Subsequences, sample_subsequences
 from .serialization import KIND
 from .statespace import state_from_history, state_space_matrices
-from .training import TrainResult, train
+from .training import TrainResult, TrainSettings, train
 
-__all__ = ["KIND", "LOSS_MODES", "NNARX", "Subsequences", "TrainResult", "free_run_loss", "loss",
-           "one_step_loss", "sample_subsequences", "stability_penalty", "state_from_history",
+__all__ = ["KIND", "LOSS_MODES", "NNARX", "Subsequences", "TrainResult", "TrainSettings", "free_run_loss",
+           "loss", "one_step_loss", "sample_subsequences", "stability_penalty", "state_from_history",
            "state_space_matrices", "train"]
