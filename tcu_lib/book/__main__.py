@@ -1,0 +1,7 @@
+"""``python -m tcu_lib.book``: see :mod:`tcu_lib.book`."""
+
+import sys
+
+from . import main
+
+sys.exit(main())
