@@ -23,6 +23,8 @@ from tcu_lib import paths
 from tcu_lib.study import config as cf
 from tcu_lib.study import sweep
 
+pytestmark = pytest.mark.slow  # Dask clusters of their own
+
 QUICK = cf.Profile(quick=True)
 TEXTS = {cf.model_hash(t): t for t in (
     (paths.MODELS / f).read_text() for f in ("linear.json", "linear_deployed.json", "nnarx.json"))}
@@ -34,6 +36,12 @@ CONFIGS = ([cf.ExperimentConfig("PI", Kp=0.4, Ki=0.002, profile=QUICK, seed=s) f
 #: Slower runs for the kill tests (NN-MPC, about a second each).
 MANY = [cf.ExperimentConfig("NN-MPC", model=NN, profile=QUICK, seed=s, lam=lam)
         for s in (1, 2) for lam in (10.0, 20.0, 100.0, 200.0)]
+
+
+def assert_same_rows(table: pd.DataFrame, expected: pd.DataFrame) -> None:
+    """Two sweep tables computed in different processes agree in everything but the wall-time flags."""
+    wall = list(sweep.WALL_TIME_ROW_COLUMNS)
+    pd.testing.assert_frame_equal(table.drop(columns=wall), expected.drop(columns=wall))
 
 
 @pytest.fixture(scope="module")
@@ -49,7 +57,7 @@ def reference(tmp_path_factory):
 def test_one_and_two_workers_give_identical_tables_and_logs(reference, tmp_path):
     folder, one = reference
     two = sweep.run_sweep(CONFIGS, TEXTS, tmp_path, n_workers=2, progress=False)
-    pd.testing.assert_frame_equal(two.table, one.table.iloc[:len(CONFIGS)])
+    assert_same_rows(two.table, one.table.iloc[:len(CONFIGS)])
     for c in CONFIGS:  # every column but the machine's wall times
         pd.testing.assert_frame_equal(*(f.drop(columns=list(sweep.WALL_TIME_COLUMNS), errors="ignore")
                                         for f in (two.logs(c), sweep.RunCache(folder).log(c))))
@@ -136,7 +144,7 @@ def test_a_killed_worker_is_replaced_and_the_sweep_completes(reference, tmp_path
         t.join()
     assert killed, "the sweep ended before a worker could be killed"
     assert result.failures.empty and result.computed == len(MANY)
-    pd.testing.assert_frame_equal(result.table, one.table.iloc[len(CONFIGS):].reset_index(drop=True))
+    assert_same_rows(result.table, one.table.iloc[len(CONFIGS):].reset_index(drop=True))
 
 
 def test_a_killed_sweep_resumes_where_it_stopped(reference, tmp_path):
@@ -171,7 +179,7 @@ def test_a_killed_sweep_resumes_where_it_stopped(reference, tmp_path):
         assert len(pd.read_parquet(tmp_path / "logs" / f"{row.stem}.parquet")) == 840
     result = sweep.run_sweep(MANY, TEXTS, tmp_path, n_workers=2, progress=False)
     assert result.cached == done and result.computed == len(MANY) - done
-    pd.testing.assert_frame_equal(result.table, one.table.iloc[len(CONFIGS):].reset_index(drop=True))
+    assert_same_rows(result.table, one.table.iloc[len(CONFIGS):].reset_index(drop=True))
 
 
 def test_the_workers_environment_is_makes():

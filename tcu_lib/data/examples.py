@@ -43,7 +43,8 @@ def as_real_log(log: pd.DataFrame, rng: np.random.Generator, *, period_s: float 
     Parameters
     ----------
     log : pandas.DataFrame
-        A 1 s log of :func:`tcu_lib.data.dataset.collect` (``t`` = 0, 1, ...).
+        A 1 s log of :func:`tcu_lib.data.dataset.collect` (``t`` = 0, 1, ...), or of an open-loop experiment
+        without the reference ``r``.
     rng : numpy.random.Generator
         Source of the jitter (the only randomness: the same seed gives the same frame).
     period_s : float
@@ -60,7 +61,8 @@ def as_real_log(log: pd.DataFrame, rng: np.random.Generator, *, period_s: float 
     Returns
     -------
     pandas.DataFrame
-        Columns :data:`REAL_LOG_COLUMNS` (then ``u_cool`` with ``cooler``).
+        Columns :data:`REAL_LOG_COLUMNS` (then ``u_cool`` with ``cooler``); without ``r`` when ``log`` has no
+        reference (an open-loop experiment).
     """
     if not 0.0 <= jitter_s < 0.45 * period_s:
         raise ValueError(f"as_real_log: jitter_s = {jitter_s!r} s; expected 0 <= jitter_s < 0.45 period_s")
@@ -73,11 +75,12 @@ def as_real_log(log: pd.DataFrame, rng: np.random.Generator, *, period_s: float 
         keep &= ~((nominal > start) & (nominal < start + length))
     s = s[keep]
     row = np.floor(nominal[keep] - t[0]).astype(int)  # the simulated second of the tick's command
-    out = {"t": np.round(t_start_s + s, 3),
-           "r": np.round(log["r"].to_numpy(dtype=float)[row], 2),
-           "T_feed": np.round(np.interp(s, t, log["T_feed"].to_numpy(dtype=float)), 2),
-           "T_return": np.round(np.interp(s, t, log["T_return"].to_numpy(dtype=float)), 2),
-           "u_heat": np.round(100.0 * log["u_heat"].to_numpy(dtype=float)[row], 2)}
+    out = {"t": np.round(t_start_s + s, 3)}
+    if "r" in log:  # an open-loop experiment (a PRBS, a step test) has no reference
+        out["r"] = np.round(log["r"].to_numpy(dtype=float)[row], 2)
+    out |= {"T_feed": np.round(np.interp(s, t, log["T_feed"].to_numpy(dtype=float)), 2),
+            "T_return": np.round(np.interp(s, t, log["T_return"].to_numpy(dtype=float)), 2),
+            "u_heat": np.round(100.0 * log["u_heat"].to_numpy(dtype=float)[row], 2)}
     if cooler:
         out["u_cool"] = np.round(100.0 * log["u_cool"].to_numpy(dtype=float)[row], 2)
     return pd.DataFrame(out)

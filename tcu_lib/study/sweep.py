@@ -60,6 +60,9 @@ ROW_COLUMNS = ("tracking", "energy", "total", "fallbacks", "budget_overruns", "p
                "near_budget")
 #: Columns of a closed-loop log that are wall times of this machine (the rest is the same everywhere).
 WALL_TIME_COLUMNS = ("solve_time", "ipopt_time")
+#: Columns of a sweep row that depend on this machine's wall time: ``near_budget`` flags a solve slower than
+#: half the budget, which a loaded machine can cross while the inputs stay the same.
+WALL_TIME_ROW_COLUMNS = ("near_budget",)
 
 
 @cache
@@ -85,13 +88,17 @@ def connect(scheduler: str | None = None, n_workers: int | None = None) -> Itera
     fresh local cluster of ``n_workers`` processes (default :func:`workers_for_machine`), closed on exit.
 
     Start a cluster of your own with ``dask scheduler`` on one machine and ``dask worker tcp://HOST:8786
-    --nthreads 1`` on each worker machine (with this repository installed there, ``make env``).
+    --nthreads 1`` on each worker machine (with this repository installed there, ``make env``); across
+    machines with TLS (a ``tls://`` address: the certificates in ``$TCU_DASK_CERTS``,
+    :mod:`tcu_lib.study.cluster_certs`). The local cluster and its dashboard listen on 127.0.0.1 only.
     """
     from dask.distributed import Client, LocalCluster
 
+    from .cluster_certs import cluster_security
+
     address = scheduler or os.environ.get(SCHEDULER_ENV) or None
     if address:
-        with Client(address) as client:
+        with Client(address, security=cluster_security(address)) as client:
             yield client
         return
     _check_workers("connect", n_workers)
@@ -100,7 +107,7 @@ def connect(scheduler: str | None = None, n_workers: int | None = None) -> Itera
     os.environ.update(PINNED_ENV)  # inherited by the worker processes the nannies spawn
     with dask.config.set(WORKER_DASK_CONFIG):  # a nanny hands its worker the configuration it was made with
         cluster = LocalCluster(n_workers=n_workers or workers_for_machine(), threads_per_worker=1,
-                               processes=True, dashboard_address=":0", silence_logs=logging.ERROR)
+                               processes=True, dashboard_address="127.0.0.1:0", silence_logs=logging.ERROR)
     with cluster, Client(cluster) as client:
         yield client
 

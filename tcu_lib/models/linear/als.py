@@ -42,6 +42,19 @@ point, not across a ramp. :func:`settled_holds` cuts the identification experime
 (the reference constant, the first minutes after each step dropped): the routine steady operation ALS was
 designed for. :func:`measurement_noise_floor` estimates :math:`R` from the 1 s log itself (half the variance
 of one-second differences of the measurement in those holds): the noise that no 6 s model can predict.
+
+Without a reference (an open-loop PRBS or step test, the most common identification experiment: no column
+``r``) there are no settled holds. Such an experiment excites the unit around no fixed operating point, so
+there is no hold whose steady model error the centring could remove: :func:`deployed_noise_model` then
+takes ALS on the innovations of the whole experiments, uncentred, with :math:`R` from the one-second
+*second* differences of the whole 1 s logs (:func:`measurement_noise_second_differences`: ramps up and
+down, which an open-loop log has throughout, add their slope to first differences and next to nothing to
+second ones), and records that choice and its reason in ``fit_info["noise_model"]``. Measured on the
+60-minute PRBS of the simulated heater-only unit of ``tests/test_byo_openloop.py`` (45 minutes train, the
+loss model's dynamics): :math:`R` = 1.55e-3 K^2 against the sensor's 1.73e-3 (noise and 0.1 K rounding),
+q1 = 1.2e-4, q2 = 5.5e-5 K^2; the maximum-likelihood fit of the same data holds :math:`R` on its bound
+(8e-12) and puts the noise into q2 (1.6e-3). Both filters have a gain of 0.24 on :math:`\hat x^1` there and
+white innovations on the validation part (Ljung-Box p = 0.79 and 0.75).
 """
 
 from __future__ import annotations
@@ -262,6 +275,50 @@ def settled_holds(experiment: pd.DataFrame, settle_s: float = 180.0,
     return out
 
 
+def has_reference(experiments: Sequence[pd.DataFrame], name: str) -> bool:
+    """True when every experiment has the reference column ``r`` (settled holds exist), False when none
+    has (an open-loop experiment).
+
+    Raises
+    ------
+    ValueError
+        Some experiments have it and others do not (``name`` and their indices in the message), or there
+        are none.
+    """
+    flags = ["r" in e for e in experiments]
+    if not flags:
+        raise ValueError(f"{name}: no experiments")
+    if all(flags):
+        return True
+    if not any(flags):
+        return False
+    raise ValueError(f"{name}: experiments {[i for i, f in enumerate(flags) if not f]} have no reference "
+                     f"column 'r' and the others have one; expected all with a reference (settled holds) or "
+                     f"none (open-loop experiments)")
+
+
+def measurement_noise_second_differences(log: pd.DataFrame) -> float:
+    r"""Measurement noise variance [K^2] of a 1 s log without holds: a sixth of the variance of the second
+    differences of ``T_feed`` over the whole log.
+
+    For :math:`y_k = x_k + v_k` with white :math:`v` of variance :math:`R`, :math:`\Delta^2 y_k =
+    \Delta^2 x_k + v_k - 2 v_{k-1} + v_{k-2}` has the variance :math:`\mathrm{var}(\Delta^2 x) + 6R`. A
+    process that ramps (:math:`\Delta^2 x = 0` but where the slope turns) adds next to nothing, unlike the
+    first differences of :func:`measurement_noise_floor`, to which ramps of slopes :math:`\pm s` (heating,
+    then cooling, as in a PRBS) add :math:`s^2/2`.
+
+    Raises
+    ------
+    ValueError
+        A log of fewer than 60 rows (a minute), or without ``T_feed``.
+    """
+    if "T_feed" not in log or len(log) < 60:
+        raise ValueError(f"measurement_noise_second_differences: expected a 1 s log with column 'T_feed' and "
+                         f"at least 60 rows, got {len(log)} rows with columns {list(log.columns)}")
+    d2 = np.diff(log["T_feed"].to_numpy(dtype=float), 2)
+    return float(np.var(d2) / 6.0)
+
+
 def measurement_noise_floor(log: pd.DataFrame, settle_s: float = 180.0) -> float:
     """Measurement noise variance [K^2] of a 1 s log: half the variance of the one-second differences of
     ``T_feed`` in its settled holds (where the process moves by far less than the sensor's noise and
@@ -353,6 +410,12 @@ def deployed_noise_model(model: LinearModel, logs: Sequence[pd.DataFrame], *, se
     that :math:`R` on the settled holds of the resampled logs, the innovations centred per hold (``center``,
     see the module notes). Nothing here looks at a closed-loop cost.
 
+    Logs without a reference column ``r`` (open-loop experiments, :func:`has_reference`) have no settled
+    holds: then :math:`R` is :func:`measurement_noise_second_differences` averaged over the logs and
+    :math:`q_1, q_2` the fixed point of ALS with that :math:`R` on the whole resampled logs, uncentred
+    (there is no hold whose steady error centring would remove; ``settle_s`` and ``center`` do not apply);
+    ``fit_info["noise_model"]`` says so (``reference``: False, ``why``).
+
     Returns
     -------
     (LinearModel, ALSResult)
@@ -363,8 +426,12 @@ def deployed_noise_model(model: LinearModel, logs: Sequence[pd.DataFrame], *, se
     Raises
     ------
     ValueError
-        No log has a settled hold long enough (``settle_s`` too large for its holds).
+        No log has a settled hold long enough (``settle_s`` too large for its holds); some logs with a
+        reference and some without (:func:`has_reference`); without a reference, a log too short for
+        :func:`measurement_noise_second_differences` or :func:`als` (``burn_in + n_lags`` rows at 6 s).
     """
+    if not has_reference(logs, "deployed_noise_model: logs"):
+        return _open_loop_noise_model(model, logs, n_lags=n_lags)
     holds = [(log, settled_holds(resample(log, period_s=model.dt), settle_s)) for log in logs]
     usable = [(log, segs) for log, segs in holds if segs]
     if not usable:
@@ -382,3 +449,25 @@ def deployed_noise_model(model: LinearModel, logs: Sequence[pd.DataFrame], *, se
     Q = np.diag([max(res.q1, VARIANCE_FLOOR), max(res.q2, VARIANCE_FLOOR)])
     deployed = dataclasses.replace(model, Q=Q, R=max(res.R, VARIANCE_FLOOR), fit_info=info)
     return deployed, res
+
+
+#: Why the noise model of open-loop logs is estimated as it is (``fit_info["noise_model"]["why"]``).
+OPEN_LOOP_WHY = ("the logs have no reference column 'r', so there are no settled holds: an open-loop "
+                 "experiment excites the unit around no fixed operating point, there is no hold whose steady "
+                 "model error centring would remove, and ALS is taken on the innovations of the whole logs")
+
+
+def _open_loop_noise_model(model: LinearModel, logs: Sequence[pd.DataFrame], *,
+                           n_lags: int) -> tuple[LinearModel, ALSResult]:
+    """:func:`deployed_noise_model` of logs without a reference: ALS on the whole logs, uncentred."""
+    R = float(np.mean([measurement_noise_second_differences(log) for log in logs]))
+    segments = [resample(log, period_s=model.dt) for log in logs]
+    res = als_fixed_point(model, segments, R=R, n_lags=n_lags, center=False)
+    info = dict(model.fit_info or {})
+    info["noise_model"] = {"method": "ALS fixed point on the whole open-loop logs (uncentred innovations), R "
+                                     "from 1 s second differences",
+                           "reference": False, "why": OPEN_LOOP_WHY, "n_lags": n_lags,
+                           "n_samples": res.n_samples, "n_segments": len(segments), "q1": res.q1,
+                           "q2": res.q2, "R": res.R}
+    Q = np.diag([max(res.q1, VARIANCE_FLOOR), max(res.q2, VARIANCE_FLOOR)])
+    return dataclasses.replace(model, Q=Q, R=max(res.R, VARIANCE_FLOOR), fit_info=info), res

@@ -41,7 +41,8 @@ class DeployedModel:
     model : LinearModel
         The chosen dynamics with the ALS noise model: the model of the deployed linear MPC.
     noise : ALSResult
-        The ALS fit on the settled holds (:func:`~tcu_lib.models.linear.als.deployed_noise_model`).
+        The ALS fit on the settled holds, or on the whole logs of open-loop experiments without a reference
+        (:func:`~tcu_lib.models.linear.als.deployed_noise_model`).
     structure : str
         ``"paper"`` or ``"loss"``: the dynamics used.
     test : LikelihoodRatioTest or None
@@ -90,7 +91,8 @@ def deployed_linear_model(paper: LinearModel, logs: Sequence[pd.DataFrame], *, s
     paper : LinearModel
         The maximum-likelihood fit of eq. (4) without the loss term on the resampled ``logs``.
     logs : list of DataFrame
-        The identification logs (1 s, with the reference ``r``), as for
+        The identification logs (1 s, with the reference ``r``; or all without it, open-loop experiments,
+        whose noise model ALS then takes on the whole logs), as for
         :func:`~tcu_lib.models.linear.als.deployed_noise_model`.
     structure : {"test", "paper", "loss"}
         Which dynamics (see above).
