@@ -16,7 +16,8 @@ warm starts (``/cold`` retries) and IPOPT fallbacks. NNARX and plant as in bench
 seed 0; plant seed 1).
 
 Run: ``.venv/bin/python benchmarks/bench_compiled.py [--quick]`` (about 1 minute; ``--quick``: 300 epochs,
-900 s). Prints Markdown; writes nothing.
+900 s, not recorded). Prints a Markdown table and records it (:mod:`tcu_lib.perf`, ``benchmarks/results/``;
+``--no-record``: print only).
 """
 
 from __future__ import annotations
@@ -26,6 +27,7 @@ from collections import Counter
 import numpy as np
 from bench_mpc import REFERENCE, nnarx_model, quick_settings
 
+from tcu_lib import perf
 from tcu_lib.control import MPC
 from tcu_lib.loop.simulate import run_closed_loop
 from tcu_lib.plant import TCUPlant
@@ -81,22 +83,24 @@ def summary(rows: list[dict], key: str) -> dict:
 
 
 def main() -> None:
-    _, duration, epochs = quick_settings(__doc__.splitlines()[0])
-    model = nnarx_model(epochs)
+    args, duration, epochs = quick_settings(__doc__.splitlines()[0])
+    rep = perf.Report("compiled", "The compiled NN-MPC solver against IPOPT at identical states", args,
+                      record=not args.quick)
+    model = nnarx_model(epochs, rep.note)
     rows = twin_run(model, duration)
-    print(f"\n### Compiled solver against IPOPT at IPOPT's closed-loop states ({len(rows)} ticks)\n")
-    print("| compiled warm start | plans agree (1e-6) | other plan, same cost (1e-9) | compiled lower / "
-          "higher cost | mean cost difference there | ticks with one warm solve "
-          "| iterations IPOPT median / mean | compiled median / mean / max | same count | stalled warm "
-          "starts | IPOPT fallbacks |")
-    print("|---|---:|---:|---:|---:|---:|---:|---:|---:|---:|---:|")
+    table = []
     for key, label in (("same", "IPOPT's previous solution"), ("own", "its own previous solution")):
         s = summary(rows, key)
-        print(f"| {label} | {s['agree']} / {s['ticks']} | {s['level']} | {s['lower']} / {s['higher']} | "
-              f"{s['gap']:+.3f} % | {s['warm']} | "
-              f"{s['ip_med']:.0f} / {s['ip_mean']:.2f} | {s['c_med']:.0f} / {s['c_mean']:.2f} / "
-              f"{s['c_max']} | {s['same_count']} | {s['stalled']} | {s['ipopt_fallbacks']} |")
-
+        table.append((label, s["agree"], s["level"], s["lower"], s["higher"], s["gap"], s["warm"],
+                      s["ip_med"], s["ip_mean"], s["c_med"], s["c_mean"], s["c_max"], s["same_count"],
+                      s["stalled"], s["ipopt_fallbacks"]))
+    rep.table(f"Compiled solver against IPOPT at IPOPT's closed-loop states ({len(rows)} ticks)",
+              ["compiled warm start", "plans agree (1e-6)", "other plan, same cost (1e-9)",
+               "compiled lower cost", "compiled higher cost", "mean cost difference there [%]",
+               "ticks with one warm solve", "IPOPT iterations median", "IPOPT mean", "compiled median",
+               "compiled mean", "compiled max", "same count", "stalled warm starts", "IPOPT fallbacks"],
+              table, ["", "d", "d", "d", "d", "+.3f", "d", ".0f", ".2f", ".0f", ".2f", "d", "d", "d", "d"])
+    rep.finish()
 
 if __name__ == "__main__":
     main()

@@ -8,7 +8,8 @@ recorded call on both libraries in turn (which one goes first alternates, so tha
 slowing down affects both alike), the best of ``--repeat`` passes per call. Timed: ``nip_solve`` alone (the
 C function, none of the Python around it).
 
-Printed: a Markdown table (median, mean, p99 and total time per solve for both builds) and the ratios; how
+Printed and recorded (:mod:`tcu_lib.perf`, ``benchmarks/results/``; ``--no-record``: print only): a
+Markdown table (median, mean, p99 and total time per solve for both builds) and the ratios; how
 many solves gave other bytes on the two builds (the whole buffer the C code writes: plan, slacks,
 multipliers, outputs, status and iteration counts, and the return code), and whether the working tree's
 replay gives the bytes the closed loop itself got (a solve that depended on an earlier one through the
@@ -31,7 +32,7 @@ from pathlib import Path
 import numpy as np
 from bench_mpc import REFERENCE
 
-from tcu_lib import paths
+from tcu_lib import paths, perf
 from tcu_lib.control import MPC, compiled
 from tcu_lib.loop.simulate import run_closed_loop
 from tcu_lib.models.nnarx import NNARX
@@ -66,9 +67,10 @@ def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--against", default="HEAD", help="git revision of the baseline C source (default HEAD)")
     ap.add_argument("--repeat", type=int, default=3, help="passes over the recorded solves (best of them)")
-    args = ap.parse_args()
+    args = perf.add_arguments(ap).parse_args()
     if args.repeat < 1:
         ap.error(f"--repeat must be at least 1, got {args.repeat}")
+    report = perf.Report("csolver", f"The C solver's code: working tree against {args.against}", args)
     rel = compiled.SOURCE.relative_to(paths.ROOT).as_posix()
     old_src = subprocess.run(["git", "show", f"{args.against}:{rel}"], cwd=paths.ROOT, check=True,
                              capture_output=True, text=True).stdout
@@ -106,19 +108,19 @@ def main() -> None:
         for lib, h in zip(libs, handles, strict=True):
             lib.nip_free(h)
     ms = 1e3 * best
-    print(f"\n### The C solver: working tree against {args.against} ({len(calls)} solves of one closed loop, "
-          f"best of {args.repeat})\n")
-    print("| build | median [ms] | mean [ms] | p99 [ms] | total [ms] |")
-    print("|---|---:|---:|---:|---:|")
-    for name, t in ((args.against, ms[0]), ("working tree", ms[1])):
-        print(f"| {name} | {np.median(t):.4f} | {t.mean():.4f} | {np.percentile(t, 99):.3f} | "
-              f"{t.sum():.1f} |")
-    print(f"\nworking tree / {args.against}: total {ms[1].sum() / ms[0].sum():.3f}x, median of the per-solve "
-          f"ratios {np.median(ms[1] / ms[0]):.3f}x")
+    report.table(f"nip_solve alone: {len(calls)} solves of one closed loop, best of {args.repeat}",
+                 ["build", "median [ms]", "mean [ms]", "p99 [ms]", "total [ms]"],
+                 [(name, np.median(t), t.mean(), np.percentile(t, 99), t.sum())
+                  for name, t in ((args.against, ms[0]), ("working tree", ms[1]))],
+                 ["", ".4f", ".4f", ".3f", ".1f"])
+    report.ratio(f"working tree against {args.against}, total", ms[1].sum() / ms[0].sum(),
+                 f"total time of the replayed solves, working tree / {args.against}", ".3f")
+    report.ratio(f"working tree against {args.against}, per solve", float(np.median(ms[1] / ms[0])),
+                 f"median over the solves of (working tree / {args.against})", ".3f")
     first = f" (the first: solve {min(differ)})" if differ else ""
-    print(f"solves with other bytes on the two builds: {len(differ)} of {len(calls)}{first}; replays of the "
-          f"working tree unlike the closed loop's own solve: {len(unlike_loop)}")
-
+    report.note(f"solves with other bytes on the two builds: {len(differ)} of {len(calls)}{first}; replays "
+                f"of the working tree unlike the closed loop's own solve: {len(unlike_loop)}")
+    report.finish()
 
 if __name__ == "__main__":
     main()

@@ -14,7 +14,8 @@ Rows, all measured in this process:
   likelihood (numpy Kalman loop, same start, same parametrisation) minimised by scipy with 2-point finite
   difference gradients. Its optimum is compared with ours.
 
-Run: ``.venv/bin/python benchmarks/bench_linear.py [--quick]`` (``--quick`` skips the baseline).
+Run: ``.venv/bin/python benchmarks/bench_linear.py [--quick]`` (``--quick`` skips the baseline and records
+nothing). Prints the tables and records them (:mod:`tcu_lib.perf`, ``benchmarks/results/``).
 Target: a fit on ~2000 samples takes at most 2 s on 2 cores.
 """
 
@@ -30,7 +31,7 @@ import pandas as pd
 from filterpy.kalman import KalmanFilter
 from scipy.optimize import minimize
 
-from tcu_lib import paths
+from tcu_lib import paths, perf
 from tcu_lib.control.starts import available_cpus
 from tcu_lib.models.linear import LinearModel, fit_mle
 from tcu_lib.models.linear.fit import _initial_guess
@@ -92,22 +93,24 @@ def timed(fn, repeat: int = 1) -> tuple[float, object]:
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--quick", action="store_true", help="skip the slow finite-difference baseline")
-    args = parser.parse_args()
+    args = perf.add_arguments(parser).parse_args()
+    rep = perf.Report("linear", "Linear model: the maximum-likelihood fit of eq. (4) (tcu_lib.models.linear)",
+                      args, record=not args.quick)
 
     df = closed_loop(TRUTH, N, np.random.default_rng(0))
     cores = available_cpus()
-    print(f"eq. (4) closed-loop record: {N} samples at {TRUTH.dt:g} s; {cores} cores available")
+    rep.note(f"eq. (4) closed-loop record: {N} samples at {TRUTH.dt:g} s; {cores} cores available")
 
     t_fp, ll_fp = timed(lambda: filterpy_loglik(TRUTH, df), repeat=3)
     t_ll, ll_cas = timed(lambda: TRUTH.log_likelihood(df), repeat=3)
     t_cold, model = timed(lambda: fit_mle(df))
     t_warm, model = timed(lambda: fit_mle(df), repeat=5)
-    rows = [("filterpy pass (log L at the truth)", t_fp, "", ""),
-            ("log_likelihood (CasADi recursion)", t_ll, "", ""),
+    rows = [("filterpy pass (log L at the truth)", t_fp, None, ""),
+            ("log_likelihood (CasADi recursion)", t_ll, None, ""),
             ("fit_mle (cold, first in process)", t_cold, model.fit_info["iterations"], ""),
             ("fit_mle (warm, median of 5)", t_warm, model.fit_info["iterations"], "")]
-    print(f"log L at the truth: filterpy {ll_fp:.10f}, CasADi {ll_cas:.10f} "
-          f"(difference {ll_cas - ll_fp:.1e})")
+    rep.note(f"log L at the truth: filterpy {ll_fp:.10f}, CasADi {ll_cas:.10f} "
+             f"(difference {ll_cas - ll_fp:.1e})")
 
     if not args.quick:
         (y, u), = _validate(df, TRUTH.dt, 10, for_fit=True)
@@ -119,25 +122,24 @@ def main() -> None:
         base = LinearModel(a=1 / (1 + math.exp(-p[0])), b_h=math.exp(p[1]), b_c=-math.exp(p[2]),
                            Q=np.diag(np.exp(p[3:5])), R=math.exp(p[5]))
         d_ll = model.log_likelihood(df) - base.log_likelihood(df)
-        rows.append(("baseline: scipy L-BFGS-B + finite diff.", t_bl, res.nit,
+        rows.append(("baseline: scipy L-BFGS-B + finite diff.", t_bl, int(res.nit),
                      f"{res.nfev} f-evals; log L {d_ll:.1e} below ours; {res.message}"))
 
-    print(f"\n{'route':44s} {'time [s]':>9s} {'x filterpy passes':>18s} {'iter':>5s}  note")
-    for name, t, it, note in rows:
-        print(f"{name:44s} {t:9.3f} {t / t_fp:18.2f} {it!s:>5s}  {note}")
+    rep.table("Routes to the fit (one process)", ["route", "time [s]", "x filterpy passes", "iter", "note"],
+              [(name, t, t / t_fp, it, note) for name, t, it, note in rows], ["", ".3f", ".2f", "d", ""])
     if not args.quick:
-        print(f"\nratio baseline / fit_mle (warm): {t_bl / t_warm:.1f}x")
-    verdict = "meets" if t_warm <= 2.0 else "MISSES"
-    print(f"requirement: fit on ~2000 samples <= 2 s -> warm {t_warm:.2f} s, cold {t_cold:.2f} s: {verdict}")
+        rep.ratio("baseline against fit_mle (warm)", t_bl / t_warm,
+                  "scipy L-BFGS-B with finite differences / fit_mle warm, wall time, same record", ".1f")
+    rep.check(f"fit on ~2000 samples <= 2 s (warm {t_warm:.2f} s, cold {t_cold:.2f} s)", t_warm <= 2.0)
 
     info = model.fit_info
-    print(f"\nrecovered vs true ({info['n_samples']} counted samples, status {info['status']}, "
-          f"{info['iterations']} IPOPT iterations, -log L = {info['neg_log_likelihood']:.3f})")
-    print(f"{'param':6s} {'true':>10s} {'estimate':>10s} {'SE':>10s} {'(est-true)/SE':>14s}")
-    for name, true, est in zip(info["param_names"], TRUTH.params, model.params, strict=True):
-        se = info["std_errors"][name]
-        print(f"{name:6s} {true:10.5f} {est:10.5f} {se:10.5f} {(est - true) / se:14.2f}")
-
+    rep.table(f"Recovered against true ({info['n_samples']} counted samples, status {info['status']}, "
+              f"{info['iterations']} IPOPT iterations, -log L = {info['neg_log_likelihood']:.3f})",
+              ["param", "true", "estimate", "SE", "(est-true)/SE"],
+              [(name, true, est, info["std_errors"][name], (est - true) / info["std_errors"][name])
+               for name, true, est in zip(info["param_names"], TRUTH.params, model.params, strict=True)],
+              ["", ".5f", ".5f", ".5f", ".2f"])
+    rep.finish()
 
 if __name__ == "__main__":
     main()

@@ -45,7 +45,8 @@ Timings on a shared machine vary by
 10-20 % between runs; the ratios measured in one run are steadier.
 
 Run: ``.venv/bin/python benchmarks/bench_mpc.py [--quick]`` (about 2 minutes; ``--quick``: 300 training
-epochs and 900 s of closed loop, about 40 s). Prints Markdown tables; writes nothing.
+epochs and 900 s of closed loop, about 40 s, not recorded). Prints Markdown tables and records them
+(:mod:`tcu_lib.perf`, ``benchmarks/results/``; ``--no-record``: print only).
 """
 
 from __future__ import annotations
@@ -60,6 +61,7 @@ import pandas as pd
 import torch
 from dompc_peer import DoMPCController, import_do_mpc
 
+from tcu_lib import perf
 from tcu_lib.control import MPC, RHO, largest_feasible_step
 from tcu_lib.control.starts import available_cpus
 from tcu_lib.data import dataset, resample
@@ -93,16 +95,17 @@ LINEAR_ONLY = ("QP, hpipm", "QP, qpOASES", "QP, compiled")
 PEER = "do-mpc 5.1.2, same OCP"
 
 
-def nnarx_model(epochs: int):
-    """The NNARX of the benchmark: PI data from the plant (notebook 01's settings), seeded training."""
+def nnarx_model(epochs: int, echo=print):
+    """The NNARX of the benchmark: PI data from the plant (notebook 01's settings), seeded training; its
+    training time and validation error go to ``echo``."""
     refs, val = dataset.identification_references(0, 2, 2400, 1800, 30.0, 80.0, 120.0, 600.0)
     logs = dataset.collect("water", [*refs, val], dataset.experiment_seeds(0, 3), Kp=0.25, Ki=0.004)
     t0 = time.perf_counter()
     res = train(None, [resample(d) for d in logs[:2]], resample(logs[2]), max_epochs=epochs, seed=0,
                 progress=False, input_bounds=(0.0, 1.0))
     rmse = float(np.sqrt(res.summary["val_free_run"]) * float(res.model.y_scale[0]))
-    print(f"NNARX: {epochs} epochs in {time.perf_counter() - t0:.1f} s, validation free-run RMSE "
-          f"{rmse:.2f} K")
+    echo(f"NNARX: {epochs} epochs in {time.perf_counter() - t0:.1f} s, validation free-run RMSE "
+         f"{rmse:.2f} K")
     return res.model
 
 
@@ -152,23 +155,38 @@ def peer_agreement(model) -> tuple[float, float]:
     return du, dj
 
 
-def quick_settings(description: str) -> tuple[bool, int, int]:
-    """The command line of the NN-MPC benchmarks (``--quick``), torch on one thread: (quick, closed-loop
-    duration [s], NNARX training epochs)."""
+def quick_settings(description: str) -> tuple[argparse.Namespace, int, int]:
+    """The command line of the NN-MPC benchmarks (``--quick``, and :func:`tcu_lib.perf.add_arguments`),
+    torch on one thread: (arguments, closed-loop duration [s], NNARX training epochs)."""
     ap = argparse.ArgumentParser(description=description)
-    ap.add_argument("--quick", action="store_true", help="300 training epochs, 900 s of closed loop")
-    quick = ap.parse_args().quick
+    ap.add_argument("--quick", action="store_true", help="300 training epochs, 900 s of closed loop "
+                    "(not recorded)")
+    args = perf.add_arguments(ap).parse_args()
     torch.set_num_threads(1)
-    return quick, 900 if quick else int(REFERENCE.duration), 300 if quick else 1500
+    return args, 900 if args.quick else int(REFERENCE.duration), 300 if args.quick else 1500
+
+
+COLUMNS = {  # column of the timing table -> (key of closed_loop's statistics, format)
+    "controller": ("controller", ""), "formulation": ("formulation", ""), "ticks": ("ticks", "d"),
+    "median [ms]": ("median", ".2f"), "p90 [ms]": ("p90", ".1f"), "p99 [ms]": ("p99", ".1f"),
+    "max [ms]": ("max", ".1f"), "solve median [ms]": ("solve_med", ".2f"),
+    "iterations median": ("it_med", ".0f"), "iterations max": ("it_max", ".0f"),
+    "overruns": ("overruns", "d"), "fallbacks": ("fallbacks", "d"), "relaxed": ("relaxed", ".0f"),
+    "max abs lambda_term (feasible)": ("lam_max", ".0f"), "tracking [K^2]": ("tracking", ".2f"),
+    "energy": ("energy", ".2f"), "build [s]": ("build_s", ".2f"), "closed loop [s]": ("loop_s", ".2f"),
+}
 
 
 def main() -> None:
-    quick, duration, epochs = quick_settings(__doc__.splitlines()[0])
+    args, duration, epochs = quick_settings(__doc__.splitlines()[0])
+    quick = args.quick
+    rep = perf.Report("mpc", "Economic MPC in closed loop (tcu_lib.control, eqs. 14-18)", args,
+                      record=not quick)
     cores = available_cpus()
     omp = os.environ.get("OMP_NUM_THREADS", "unset")
-    print(f"bench_mpc: {cores} cores available, OMP_NUM_THREADS={omp}, closed loop {duration} s = "
-          f"{duration // 6} MPC ticks, plant seed 1")
-    nn = nnarx_model(epochs)
+    rep.note(f"{cores} cores available, OMP_NUM_THREADS={omp}, closed loop {duration} s = "
+             f"{duration // 6} MPC ticks, plant seed 1")
+    nn = nnarx_model(epochs, rep.note)
 
     rows = []
     for mname, model in (("NN-MPC", nn), ("linear MPC", LINEAR)):
@@ -187,22 +205,11 @@ def main() -> None:
                                                                                       DoMPCController)})
         print(f"  NN-MPC     {PEER:32s} median {rows[-1]['median']:6.1f} ms  max {rows[-1]['max']:6.1f} ms")
     else:
-        print(f"  {PEER}: not installed (make bench puts it into build/bench-site); row skipped")
+        rep.note(f"{PEER}: not installed (make bench puts it into build/bench-site); row skipped")
     df = pd.DataFrame(rows)
 
-    print("\n### Closed-loop MPC timing (per 6 s tick: estimation and `MPC.step`)\n")
-    print("| controller | formulation | ticks | median [ms] | p90 [ms] | p99 [ms] | max [ms] | "
-          "solve median [ms] | iterations median / max | overruns | fallbacks | relaxed | "
-          "max abs lambda_term (feasible) | "
-          "tracking [K^2] | energy | build [s] | closed loop [s] |")
-    print("|---|---|---:|---:|---:|---:|---:|---:|---:|---:|---:|---:|---:|---:|---:|---:|---:|")
-    for r in rows:
-        print(f"| {r['controller']} | {r['formulation']} | {r['ticks']} | {r['median']:.2f} | "
-              f"{r['p90']:.1f} | {r['p99']:.1f} | {r['max']:.1f} | {r['solve_med']:.2f} | "
-              f"{r['it_med']:.0f} / {r['it_max']:.0f} | {r['overruns']} | "
-              f"{r['fallbacks']} | {r['relaxed']} | {r['lam_max']:.0f} | {r['tracking']:.2f} | "
-              f"{r['energy']:.2f} | "
-              f"{r['build_s']:.2f} | {r['loop_s']:.2f} |")
+    rep.table("Closed-loop MPC timing (per 6 s tick: estimation and `MPC.step`)", list(COLUMNS),
+              [[r[key] for key, _ in COLUMNS.values()] for r in rows], [f for _, f in COLUMNS.values()])
 
     def pick(c, f):
         return df[(df.controller == c) & (df.formulation == f)].iloc[0]
@@ -219,60 +226,71 @@ def main() -> None:
                                        for _ in range(2)]
     per_56 = float(np.median(loops)) * 3360.0 / duration
     ratio = {k: nn_c[k] / nn_x[k] for k in ("median", "p90", "p99", "max")}
-    print(f"compiled solver against IPOPT (lifted, the same OCP): median {ratio['median']:.1f}x faster per "
-          f"tick (p90 {ratio['p90']:.1f}x, p99 {ratio['p99']:.1f}x, max {ratio['max']:.1f}x); closed-loop "
-          f"inputs within {du_x:.1e} of IPOPT's at every second, costs within {100 * cost_x:.4f} %; the "
-          f"whole closed loop {nn_x['loop_s']:.2f} s against {nn_c['loop_s']:.2f} s; the compiled row's loop "
-          f"three times: {', '.join(f'{t:.2f}' for t in loops)} s for {duration} s, the median "
-          f"{per_56:.2f} s per 56 minutes of Table 1's experiment")
+    rep.ratio("compiled solver against IPOPT (NN-MPC, lifted)", ratio["median"], "median tick, IPOPT / "
+              "compiled solver, the same OCP, each in its own closed loop", ".1f")
+    rep.note(f"compiled solver against IPOPT: p90 {ratio['p90']:.1f}x, p99 {ratio['p99']:.1f}x, max "
+             f"{ratio['max']:.1f}x faster; closed-loop inputs within {du_x:.1e} of IPOPT's at every second, "
+             f"costs within {100 * cost_x:.4f} %; the whole closed loop {nn_x['loop_s']:.2f} s against "
+             f"{nn_c['loop_s']:.2f} s; the compiled row's loop three times: "
+             f"{', '.join(f'{t:.2f}' for t in loops)} s for {duration} s, the median {per_56:.2f} s per "
+             "56 minutes of Table 1's experiment")
     nn_s = pick("NN-MPC", "lifted, compiled, sequential starts")
-    print(f"parallel starts (compiled solver): sequential / parallel median "
-          f"{nn_s['median'] / nn_x['median']:.2f}x, p90 {nn_s['p90'] / nn_x['p90']:.2f}x, p99 "
-          f"{nn_s['p99'] / nn_x['p99']:.2f}x, max {nn_s['max'] / nn_x['max']:.2f}x; inputs identical: "
-          f"{bool(np.array_equal(nn_s['u'], nn_x['u']))} "
-          f"(the loop's input delay is the measured tick, so a faster tick may move a pulse)")
+    rep.ratio("sequential against parallel starts (compiled solver)", nn_s["median"] / nn_x["median"],
+              "median tick, starts one after the other / starts on threads", ".2f")
+    same_u = bool(np.array_equal(nn_s["u"], nn_x["u"]))
+    rep.note(f"parallel starts (compiled solver): sequential / parallel p90 "
+             f"{nn_s['p90'] / nn_x['p90']:.2f}x, p99 {nn_s['p99'] / nn_x['p99']:.2f}x, max "
+             f"{nn_s['max'] / nn_x['max']:.2f}x; inputs identical: {same_u} (the loop's input delay is the "
+             "measured tick, so a faster tick may move a pulse)")
     nn_1 = pick("NN-MPC", "lifted, single start")
-    print(f"price of the start heading for the target (NN-MPC): median "
-          f"{nn_c['median'] / nn_1['median']:.2f}x, p90 {nn_c['p90'] / nn_1['p90']:.2f}x, "
-          f"max {nn_c['max'] / nn_1['max']:.2f}x of the single start")
-    ratio_nn, ratio_lin = nn_b["median"] / nn_c["median"], li_b["median"] / li_c["median"]
-    ratio_ad = nn_ad["median"] / nn_c["median"]
-    print(f"\nmedian ratio paper-like / chosen: NN-MPC {ratio_nn:.1f}x, linear MPC {ratio_lin:.1f}x")
-    print(f"median ratio CasADi derivatives / hand-written (lifted NN-MPC): {ratio_ad:.2f}x "
-          f"(p90 {nn_ad['p90'] / nn_c['p90']:.2f}x, max {nn_ad['max'] / nn_c['max']:.2f}x)")
+    rep.ratio("price of the start heading for the target (NN-MPC)", nn_c["median"] / nn_1["median"],
+              "median tick, chosen / single start", ".2f")
+    rep.note(f"price of the start heading for the target: p90 {nn_c['p90'] / nn_1['p90']:.2f}x, max "
+             f"{nn_c['max'] / nn_1['max']:.2f}x of the single start")
+    ratio_nn = rep.ratio("paper-like against chosen, NN-MPC", nn_b["median"] / nn_c["median"],
+                         "median tick, multiple shooting (paper-like) / lifted (chosen)", ".1f")
+    rep.ratio("paper-like against chosen, linear MPC", li_b["median"] / li_c["median"],
+              "median tick, multiple shooting (paper-like) / lifted (chosen)", ".1f")
+    rep.ratio("CasADi derivatives against hand-written (NN-MPC, lifted)", nn_ad["median"] / nn_c["median"],
+              "median tick, CasADi's derivatives / tcu_lib.control.lifted's", ".2f")
+    rep.note(f"CasADi derivatives / hand-written: p90 {nn_ad['p90'] / nn_c['p90']:.2f}x, max "
+             f"{nn_ad['max'] / nn_c['max']:.2f}x")
     if have_peer:
         with warnings.catch_warnings():
             warnings.simplefilter("ignore", FutureWarning)
             peer_du, peer_dj = peer_agreement(nn)
-        print(f"do-mpc and the chosen MPC on the same OCP, first plans from 5 states: max |u difference| "
-              f"{peer_du:.1e}, stage costs within {peer_dj:.1e} relative")
+        rep.note(f"do-mpc and the chosen MPC on the same OCP, first plans from 5 states: max |u difference| "
+                 f"{peer_du:.1e}, stage costs within {peer_dj:.1e} relative")
         peer = pick("NN-MPC", PEER)
-        ratio_peer = peer["median"] / nn_c["median"]
-        ratio_peer_x = peer["median"] / nn_x["median"]
-        print(f"median ratio do-mpc / compiled solver (NN-MPC): {ratio_peer_x:.1f}x (p90 "
-              f"{peer['p90'] / nn_x['p90']:.1f}x, max {peer['max'] / nn_x['max']:.1f}x)")
-        print(f"median ratio do-mpc / chosen (NN-MPC): {ratio_peer:.1f}x "
-              f"(p90 {peer['p90'] / nn_c['p90']:.1f}x, "
-              f"max {peer['max'] / nn_c['max']:.1f}x); closed-loop costs: do-mpc {peer['tracking']:.2f} + "
-              f"{peer['energy']:.2f}, chosen {nn_c['tracking']:.2f} + {nn_c['energy']:.2f}")
+        ratio_peer_x = rep.ratio("do-mpc against the compiled solver (NN-MPC)",
+                                 peer["median"] / nn_x["median"], "median tick, do-mpc / compiled solver",
+                                 ".1f")
+        rep.ratio("do-mpc against chosen (NN-MPC)", peer["median"] / nn_c["median"],
+                  "median tick, do-mpc / lifted (chosen, IPOPT)", ".1f")
+        rep.note(f"do-mpc against the compiled solver: p90 {peer['p90'] / nn_x['p90']:.1f}x, max "
+                 f"{peer['max'] / nn_x['max']:.1f}x; against the chosen: p90 "
+                 f"{peer['p90'] / nn_c['p90']:.1f}x, max {peer['max'] / nn_c['max']:.1f}x; closed-loop "
+                 f"costs: do-mpc {peer['tracking']:.2f} + {peer['energy']:.2f}, chosen "
+                 f"{nn_c['tracking']:.2f} + {nn_c['energy']:.2f}")
     qp_rows = {f: pick("linear MPC", f) for f in LINEAR_ONLY}
     qp_dev = {}
     for f, q in qp_rows.items():
         qp_dev[f] = max(abs(q["tracking"] / li_c["tracking"] - 1.0), abs(q["energy"] / li_c["energy"] - 1.0))
-        print(f"linear MPC, {f}: median {li_c['median'] / q['median']:.2f}x faster per tick than IPOPT "
-              f"({q['median']:.2f} against {li_c['median']:.2f} ms; MPC.solve alone {q['solve_med']:.2f} "
-              f"against {li_c['solve_med']:.2f} ms), closed-loop costs within {100 * qp_dev[f]:.3f} % of "
-              f"IPOPT's")
+        rep.ratio(f"linear MPC, {f} against IPOPT", li_c["median"] / q["median"],
+                  f"median tick, IPOPT (lifted) / {f}", ".2f")
+        rep.note(f"linear MPC, {f}: median {q['median']:.2f} against IPOPT's {li_c['median']:.2f} ms; "
+                 f"MPC.solve alone {q['solve_med']:.2f} against {li_c['solve_med']:.2f} ms; closed-loop "
+                 f"costs within {100 * qp_dev[f]:.3f} % of IPOPT's")
     best_qp = min(qp_rows.values(), key=lambda q: q["median"])
 
-    print("\n### Largest step the hard terminal equality allows (horizon 30 x 6 s)\n")
-    print("| model | from [degC] | up [K] | down [K] |")
-    print("|---|---:|---:|---:|")
+    steps = []
     for mname, model in (("NNARX", nn), ("linear", LINEAR)):
         mpc = MPC(model)
         for T in (40.0, 60.0):
             up, down = (largest_feasible_step(mpc, T, d, tol=0.05).step for d in (1, -1))
-            print(f"| {mname} | {T:.0f} | {up:.2f} | {down:.2f} |")
+            steps.append((mname, T, up, down))
+    rep.table("Largest step the hard terminal equality allows (horizon 30 x 6 s)",
+              ["model", "from [degC]", "up [K]", "down [K]"], steps, ["", ".0f", ".2f", ".2f"])
 
     checks = [("NN-MPC median <= 10 ms", nn_c["median"] <= 10.0),
               ("NN-MPC p90 <= 25 ms", nn_c["p90"] <= 25.0),
@@ -297,8 +315,10 @@ def main() -> None:
                  ("solver speed: NN-MPC (compiled solver) median >= 30x faster than do-mpc",
                   ratio_peer_x >= 30.0)] if have_peer
                 else [])]
-    print("\n" + "\n".join(f"{'PASS' if ok else 'FAIL'}  {name}" for name, ok in checks))
-
+    print()
+    for name, ok in checks:
+        rep.check(name, ok)
+    rep.finish()
 
 if __name__ == "__main__":
     main()

@@ -13,7 +13,10 @@ defaults (validation in both modes every epoch, checkpointing), their wall time 
 Usage::
 
     .venv/bin/python benchmarks/bench_nnarx.py            # full (about 1 minute)
-    .venv/bin/python benchmarks/bench_nnarx.py --quick    # 150 epochs per full run
+    .venv/bin/python benchmarks/bench_nnarx.py --quick    # 150 epochs per full run, not recorded
+
+Prints both tables and records them (:mod:`tcu_lib.perf`, ``benchmarks/results/``; ``--no-record``: print
+only).
 """
 
 from __future__ import annotations
@@ -25,7 +28,7 @@ import time
 import numpy as np
 import torch
 
-from tcu_lib import paths
+from tcu_lib import paths, perf
 from tcu_lib.models import nnarx
 from tcu_lib.models.nnarx import losses
 
@@ -51,9 +54,10 @@ def epoch_time(fn, model: nnarx.NNARX, sub: nnarx.Subsequences, epochs: int) -> 
 
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
-    ap.add_argument("--quick", action="store_true", help="150 epochs per full training run")
-    args = ap.parse_args()
+    ap.add_argument("--quick", action="store_true", help="150 epochs per full training run (not recorded)")
+    args = perf.add_arguments(ap).parse_args()
     full_epochs = 150 if args.quick else 1500
+    rep = perf.Report("nnarx", "NNARX training (tcu_lib.models.nnarx)", args, record=not args.quick)
 
     rng = np.random.default_rng(1)
     train = [simulate_test_system(980, rng), simulate_test_system(980, rng)]
@@ -62,43 +66,45 @@ def main() -> None:
     model = nnarx.NNARX(seed=0).fit_scaling(train)
     sub = nnarx.sample_subsequences(model._arrays(train, "train"), 84, 133, np.random.default_rng(0))
 
-    print(f"torch {torch.__version__}, intra-op threads 1 unless stated, paper-sized batch 84 x 133\n")
-    print("Table 1: one training epoch (training set only)")
-    print(f"{'variant':58s} {'ms/epoch':>9s} {'vs baseline':>12s}")
-    rows = [
-        ("free run, autograd step by step, float64 (BASELINE)", losses._free_run_reference, torch.float64),
-        ("free run, hand-written BPTT, float64 (used by train)", losses._free_run_scaled, torch.float64),
-        ("free run, hand-written BPTT, float32", losses._free_run_scaled, torch.float32),
-        ("one-step (teacher forced), float64", losses._one_step_scaled, torch.float64),
+    rep.note(f"torch {torch.__version__}, intra-op threads 1 unless stated, paper-sized batch 84 x 133")
+    variants = [
+        ("free run, autograd step by step, float64 (BASELINE)", losses._free_run_reference, torch.float64, 1),
+        ("free run, hand-written BPTT, float64 (used by train)", losses._free_run_scaled, torch.float64, 1),
+        ("free run, hand-written BPTT, float32", losses._free_run_scaled, torch.float32, 1),
+        ("one-step (teacher forced), float64", losses._one_step_scaled, torch.float64, 1),
+        ("free run, hand-written BPTT, float64, 2 threads", losses._free_run_scaled, torch.float64, 2),
     ]
-    base = None
-    for label, fn, dtype in rows:
+    times = []
+    for label, fn, dtype, threads in variants:
+        torch.set_num_threads(threads)
         m = nnarx.NNARX(seed=0).fit_scaling(train).to(dtype)
-        ms = epoch_time(fn, m, sub, 40)
-        base = base or ms
-        print(f"{label:58s} {ms:9.2f} {base / ms:11.2f}x")
-    torch.set_num_threads(2)
-    m = nnarx.NNARX(seed=0).fit_scaling(train)
-    ms = epoch_time(losses._free_run_scaled, m, sub, 40)
-    print(f"{'free run, hand-written BPTT, float64, 2 threads':58s} {ms:9.2f} {base / ms:11.2f}x")
+        times.append(epoch_time(fn, m, sub, 40))
+        print(f"  {label:58s} {times[-1]:9.2f} ms/epoch", flush=True)
     torch.set_num_threads(1)
+    base = times[0]
+    rep.table("Table 1: one training epoch (training set only; median of 40 after 3 warm-up epochs)",
+              ["variant", "ms/epoch", "vs baseline"],
+              [(label, ms, base / ms) for (label, *_), ms in zip(variants, times, strict=True)],
+              ["", ".2f", ".2f"])
+    rep.ratio("hand-written BPTT against autograd", base / times[1], "ms per epoch, autograd step by step / "
+              "hand-written backpropagation through time, float64, 1 thread", ".2f")
 
-    print(f"\nTable 2: complete train() runs, defaults (max_epochs={full_epochs}, tol=1e-4, Adam lr=3e-3)")
-    print(f"{'loss_mode':10s} {'wall s':>7s} {'epochs':>6s} {'stopped':>10s} {'best':>5s} "
-          f"{'val 1-step':>11s} {'val free':>10s} {'free RMSE degC':>15s} {'nu':>7s}")
+    rows = []
     for mode in ("free_run", "one_step"):
         t0 = time.perf_counter()
         r = nnarx.train(None, train, val, loss_mode=mode, max_epochs=full_epochs, seed=0, progress=False)
         wall = time.perf_counter() - t0
         s = r.summary
         rmse = np.sqrt(s["val_free_run"]) * float(r.model.y_scale[0])
-        print(f"{mode:10s} {wall:7.1f} {s['epochs_run']:6d} {s['stopped']:>10s} {s['best_epoch']:5d} "
-              f"{s['val_one_step']:11.2e} {s['val_free_run']:10.2e} {rmse:15.3f} "
-              f"{s['stability_residual']:7.3f}")
-    print("\nLosses: eq. (13) on the 32 validation subsequences, scaled output units (y_scale = "
-          f"{float(r.model.y_scale[0]):.2f} degC);\n'free RMSE' = open-loop error over 124 steps (12.4 min), "
-          "best checkpoint; nu = stability residual (< 0: ISS condition met).")
-
+        rows.append((mode, wall, s["epochs_run"], s["stopped"], s["best_epoch"], s["val_one_step"],
+                     s["val_free_run"], rmse, s["stability_residual"]))
+    rep.table(f"Table 2: complete train() runs, defaults (max_epochs={full_epochs}, tol=1e-4, Adam lr=3e-3)",
+              ["loss_mode", "wall s", "epochs", "stopped", "best", "val 1-step", "val free", "free RMSE degC",
+               "nu"], rows, ["", ".1f", "d", "", "d", ".2e", ".2e", ".3f", ".3f"])
+    rep.note("Losses: eq. (13) on the 32 validation subsequences, scaled output units (y_scale = "
+             f"{float(r.model.y_scale[0]):.2f} degC); 'free RMSE' = open-loop error over 124 steps "
+             "(12.4 min), best checkpoint; nu = stability residual (< 0: ISS condition met).")
+    rep.finish()
 
 if __name__ == "__main__":
     main()

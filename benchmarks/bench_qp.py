@@ -43,7 +43,8 @@ relative to IPOPT's at tol 1e-10 from the same problem, and the largest residual
 that cheats on the terminal constraint would look cheap).
 
 Run: ``.venv/bin/python benchmarks/bench_qp.py [--quick]`` (about a minute; ``--quick``: the first 100 ticks).
-Prints a Markdown table and the ratios against the baseline row; writes nothing.
+Prints a Markdown table and the ratios against the baseline row and records them (:mod:`tcu_lib.perf`,
+``benchmarks/results/``; ``--no-record`` or ``--quick``: print only).
 """
 
 from __future__ import annotations
@@ -55,6 +56,7 @@ import casadi as ca
 import numpy as np
 from bench_mpc import LINEAR, REFERENCE
 
+from tcu_lib import perf
 from tcu_lib.control import MPC
 from tcu_lib.control.cost import stage_cost
 from tcu_lib.control.fastcall import BufferedFunction
@@ -154,7 +156,10 @@ def stagewise(mpc: MPC):
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--quick", action="store_true", help="the first 100 ticks")
-    n = 100 if ap.parse_args().quick else 400
+    args = perf.add_arguments(ap).parse_args()
+    n = 100 if args.quick else 400
+    rep = perf.Report("qp", "The linear MPC's QP alone, on CasADi's QP solvers and on the compiled one", args,
+                      record=not args.quick)
     mpc, probs = recorded_problems(n)
     ocp = mpc.ocp
     params = [ocp.param(x, r, eq.x, mpc.rho, 1.0) for x, r, eq in probs]
@@ -248,24 +253,27 @@ def main() -> None:
             J.append(objective(plan(np.array(out["x"]).ravel()), k))
     record("stagewise, hpipm", times, ok, J, iters)
 
-    print(f"\n### The linear MPC's QP alone ({n} closed-loop problems, one process)\n")
-    print("| solver | median [ms] | p90 [ms] | max [ms] | iterations median / max | successful | max rel. "
-          "objective deviation from IPOPT | max terminal residual [K] |")
-    print("|---|---:|---:|---:|---:|---:|---:|---:|")
-    for r in rows:
-        its = f"{r['it_med']:g} / {r['it_max']}" if r["it_max"] >= 0 else "n/a"  # no iteration count
-        print(f"| {r['row']} | {r['median']:.3f} | {r['p90']:.3f} | {r['max']:.2f} | {its} | {r['ok']} / "
-              f"{n} | {r['dev']:.1e} | {r['res']:.1e} |")
-    call = next((r["median"] for r in rows if r["row"] == "condensed, qpoases"), float("nan"))
-    print(f"\nqpOASES (condensed): working-set changes 0 in {int((qpoases_changes == 0).sum())} of {n} "
-          f"solves; time inside qpOASES median {np.median(qpoases_inside):.3f} ms of the call's "
-          f"{call:.3f} ms (its own statistics)")
-    print("\nstagewise hpipm, (status, iterations): solves: "
-          + ", ".join(f"{k}: {v}" for k, v in sorted(statuses.items(), key=lambda kv: -kv[1])))
-    base = rows[0]["median"]
-    print("\nmedian ratio against the MPC path: " + ", ".join(f"{r['row']} {base / r['median']:.2f}x"
-                                                          for r in rows[1:]))
+    def its(r: dict) -> tuple:  # iterations median and max, "n/a" where the interface reports none
+        return (r["it_med"], r["it_max"]) if r["it_max"] >= 0 else ("n/a", "n/a")
 
+    rep.table(f"The linear MPC's QP alone ({n} closed-loop problems, one process)",
+              ["solver", "median [ms]", "p90 [ms]", "max [ms]", "iterations median", "iterations max",
+               f"successful (of {n})", "max rel. objective deviation from IPOPT",
+               "max terminal residual [K]"],
+              [(r["row"], r["median"], r["p90"], r["max"], *its(r), r["ok"], r["dev"], r["res"])
+               for r in rows],
+              ["", ".3f", ".3f", ".2f", "g", "d", "d", ".1e", ".1e"])
+    call = next((r["median"] for r in rows if r["row"] == "condensed, qpoases"), float("nan"))
+    rep.note(f"qpOASES (condensed): working-set changes 0 in {int((qpoases_changes == 0).sum())} of {n} "
+             f"solves; time inside qpOASES median {np.median(qpoases_inside):.3f} ms of the call's "
+             f"{call:.3f} ms (its own statistics)")
+    rep.note("stagewise hpipm, (status, iterations): solves: "
+             + ", ".join(f"{k}: {v}" for k, v in sorted(statuses.items(), key=lambda kv: -kv[1])))
+    base = rows[0]["median"]
+    for r in rows[1:]:
+        rep.ratio(f"{r['row']} against the MPC path", base / r["median"],
+                  f"median per solve, {rows[0]['row']} / {r['row']}", ".3g")
+    rep.finish()
 
 if __name__ == "__main__":
     main()

@@ -1,6 +1,7 @@
 """Scaling and overhead of the sweep runner (tcu_lib.study.sweep) on a local Dask cluster.
 
-Run: ``.venv/bin/python benchmarks/bench_sweep.py`` (about a minute). Prints one table; writes only to a
+Run: ``.venv/bin/python benchmarks/bench_sweep.py`` (about a minute). Prints one table and records it
+(:mod:`tcu_lib.perf`, ``benchmarks/results/``; ``--no-record``: print only); the sweeps write only to a
 temporary cache folder.
 
 * scaling: the same cold sweep (NN-MPC runs of the quick 14-minute study profile with the committed model,
@@ -20,7 +21,7 @@ import tempfile
 import time
 from pathlib import Path
 
-from tcu_lib import paths
+from tcu_lib import paths, perf
 from tcu_lib.study import config as cf
 from tcu_lib.study import sweep
 from tcu_lib.study.sensitivity import SWEEP_SOLVERS
@@ -55,7 +56,8 @@ def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--runs", type=int, default=48, help="NN-MPC runs of the scaling sweep")
     ap.add_argument("--short", type=int, default=40, help="PI runs of the overhead sweep")
-    args = ap.parse_args()
+    args = perf.add_arguments(ap).parse_args()
+    rep = perf.Report("sweep", "The sweep runner on a local Dask cluster (tcu_lib.study.sweep)", args)
 
     runs, texts = configs(args.runs, 0)
     start1, cold1, warm1 = timed_sweep(runs, texts, 1)
@@ -69,14 +71,18 @@ def main() -> None:
     _, cold_short, _ = timed_sweep(short, {}, 1)
     overhead_ms = 1e3 * (cold_short - direct) / len(short)
 
-    print(f"sweep runner: {args.runs} NN-MPC runs of 14 simulated minutes; baseline = 1 worker, this process")
-    print(f"{'workers':>7s} {'start [s]':>9s} {'cold [s]':>9s} {'per run [s]':>11s} {'speed-up':>9s} "
-          f"{'warm [s]':>9s}")
-    for w, s, c, wm in ((1, start1, cold1, warm1), (2, start2, cold2, warm2)):
-        print(f"{w:7d} {s:9.2f} {c:9.2f} {c / len(runs):11.3f} {cold1 / c:8.2f}x {wm:9.3f}")
-    print(f"overhead per run ({args.short} PI runs, 1 worker): sweep {cold_short:.2f} s, direct "
-          f"{direct:.2f} s -> {overhead_ms:.1f} ms per run (target <= 50 ms); scaling target >= 1.7x")
-
+    rep.table(f"{args.runs} NN-MPC runs of 14 simulated minutes; baseline = 1 worker, this process",
+              ["workers", "start [s]", "cold [s]", "per run [s]", "speed-up", "warm [s]"],
+              [(w, s, c, c / len(runs), cold1 / c, wm)
+               for w, s, c, wm in ((1, start1, cold1, warm1), (2, start2, cold2, warm2))],
+              ["d", ".2f", ".2f", ".3f", ".2f", ".3f"])
+    speedup = rep.ratio("2 workers against 1", cold1 / cold2, f"cold sweep of {args.runs} NN-MPC runs, wall "
+                        "time on 1 worker / on 2 workers", ".2f")
+    rep.note(f"overhead per run ({args.short} PI runs, 1 worker): sweep {cold_short:.2f} s, direct "
+             f"{direct:.2f} s -> {overhead_ms:.1f} ms per run")
+    rep.check("scaling: speed-up on 2 workers >= 1.7x", speedup >= 1.7)
+    rep.check("overhead per run <= 50 ms", overhead_ms <= 50.0)
+    rep.finish()
 
 if __name__ == "__main__":
     main()

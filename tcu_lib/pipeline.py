@@ -1,7 +1,10 @@
 """Execute the numbered notebooks in order with papermill (``make paper``, and the notebook tests).
 
 Executed copies go to ``build/`` (never over the sources). The run stops at the first failing notebook and
-names it and the failing cell. Wall time is printed per notebook and in total.
+names it and the failing cell. Wall time is printed per notebook and in total; the full run of the committed
+study (every numbered notebook into the repository, not quick) also records them, with the state of the caches
+it found, as ``benchmarks/results/paper-<UTC stamp>.json`` (:mod:`tcu_lib.perf`; not with
+``$TCU_BENCH_NO_RECORD=1``).
 
 The pipeline sets the study folder of the notebooks it runs (``$TCU_STUDY_ROOT``, :mod:`tcu_lib.paths`):
 the repository by default, so that ``make paper`` writes the committed ``data/ models/ figures/ results/``
@@ -27,12 +30,14 @@ import time
 from collections.abc import Iterator
 from pathlib import Path
 
-from . import paths
+from . import paths, perf
 
 #: The folder parameters a notebook may declare (empty by default: the study folder, :mod:`tcu_lib.paths`).
 FOLDER_PARAMETERS = ("data_dir", "models_dir", "figures_dir", "results_dir")
 #: The plant variant of the committed study (another one needs its own ``--root``).
 COMMITTED_VARIANT = "water"
+#: Notebook 07's default ``cache_dir`` (its parameters cell), whose state a full run records.
+SWEEP_CACHE = paths.BUILD / "sweep-cache"
 
 
 def parse_value(text: str):
@@ -137,6 +142,41 @@ def run_all(notebooks: list[Path], build_dir: Path, quick: bool = False, root: P
     return times
 
 
+def cache_state(parameters: dict) -> dict[str, int | bool]:
+    """What the run finds cached: the runs and models of notebook 07's sweep cache (its ``cache_dir``, by
+    default ``build/sweep-cache``) and whether the compiled solvers of :mod:`tcu_lib.control` are built."""
+    from .control import compiled, linear_qp
+
+    cache = paths.resolve(parameters["cache_dir"]) if str(parameters.get("cache_dir", "")).strip() else \
+        SWEEP_CACHE
+    return {"sweep_runs": len(list((cache / "runs").glob("*.json"))),
+            "sweep_models": len(list((cache / "models").glob("*.json"))),
+            "compiled_solvers_built": all(compiled.library_path(src).exists()
+                                          for src in (compiled.SOURCE, linear_qp.SOURCE))}
+
+
+def record_full_run(times: dict[str, float], total: float, context: dict, before: dict, parameters: dict,
+                    folder: Path | None = None) -> Path:
+    """Write the record of a full run of the committed study (module notes) into ``folder`` (default
+    :data:`tcu_lib.perf.RESULTS`): the wall time per notebook and in total, and the caches before and after
+    the run (warm: nothing computed into them)."""
+    after = cache_state(parameters)
+    computed = after["sweep_runs"] - before["sweep_runs"], after["sweep_models"] - before["sweep_models"]
+    warm = "warm" if computed == (0, 0) else "cold for those"
+    notes = [f"sweep cache ({SWEEP_CACHE.relative_to(paths.ROOT).as_posix()} unless `-p cache_dir`): "
+             f"{before['sweep_runs']} runs and {before['sweep_models']} models before, {computed[0]} runs "
+             f"and {computed[1]} models computed into it: {warm}",
+             "compiled solvers (build/cache): "
+             + ("built before the run" if before["compiled_solvers_built"] else "built during the run")]
+    if parameters:
+        notes.append("parameters: " + ", ".join(f"{k} = {v!r}" for k, v in sorted(parameters.items())))
+    table = perf.Table("Wall time per notebook", ("notebook", "wall [s]"),
+                       (*((name, dt) for name, dt in times.items()), ("total", total)), ("", ".1f"))
+    record = perf.Record("paper", "The study's wall times (`make paper`)", (table,), (), tuple(notes),
+                         perf.finish_context(context))
+    return perf.write_record(record, perf.RESULTS if folder is None else folder)
+
+
 def main(argv: list[str] | None = None) -> int:
     ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     ap.add_argument("notebooks", nargs="*", help="notebooks to run (default: all numbered ones, in order)")
@@ -151,6 +191,10 @@ def main(argv: list[str] | None = None) -> int:
     nbs = [Path(p).resolve() for p in args.notebooks] or numbered_notebooks()
     build = args.build or (paths.BUILD if args.root is None else paths.resolve(args.root) / "build")
     parameters = {name: parse_value(value) for name, value in args.parameter}
+    full = not args.notebooks and args.root is None and not args.quick and not perf.recording_disabled()
+    if full:  # the committed study: its wall times are recorded
+        context = perf.start_context(["-m", "tcu_lib.pipeline", *(sys.argv[1:] if argv is None else argv)])
+        before = cache_state(parameters)
     t0 = time.perf_counter()
     try:
         times = run_all(nbs, build, quick=args.quick, root=args.root, parameters=parameters)
@@ -165,6 +209,8 @@ def main(argv: list[str] | None = None) -> int:
     for name, dt in times.items():
         print(f"  {name:40s} {dt:7.1f} s")
     print(f"  {'total':40s} {total:7.1f} s")
+    if full:
+        print(f"record: {record_full_run(times, total, context, before, parameters)}")
     return 0
 
 
