@@ -97,3 +97,82 @@ def savefig(fig: plt.Figure, folder: str | Path, name: str) -> list[Path]:
             f.write(buf.getvalue())
         written.append(path)
     return written
+
+
+def front_figure(front: Any, paper: dict[str, dict[str, float]], mpcs: tuple[str, ...],
+                 zoom_lams: tuple[float, float] = (5.0, 200.0), study_lam: float = 50.0) -> plt.Figure:
+    """The tracking-energy front of notebook 07 in two panels: all of it, and the range a reader needs.
+
+    Parameters
+    ----------
+    front : pandas.DataFrame
+        :func:`tcu_lib.study.sensitivity.front_table`: one row per controller and setting, with columns
+        ``controller``, ``setting``, ``lam``, ``tracking``, ``energy`` and ``seeds`` (the PI's rows have one
+        setting per tuning).
+    paper : dict
+        The paper's Table 1, controller -> {"tracking", "energy"} (its three points, for scale).
+    mpcs : tuple of str
+        The MPC rows of ``front``, each drawn as a line over lambda.
+    zoom_lams : (float, float)
+        The lambdas of the right panel (ends included). Lambda = 0 spends several times the energy of any
+        other point, which on one axis squeezes the rest into a corner.
+    study_lam : float
+        The study's lambda, circled.
+
+    Raises
+    ------
+    ValueError
+        An MPC of ``mpcs`` has no rows in ``front``.
+
+    Returns
+    -------
+    matplotlib.figure.Figure
+        Left: every point on a logarithmic energy axis, with the paper's. Right: the MPCs for lambda in
+        ``zoom_lams``, each point labelled with its lambda, and the PI tunings whose energy lies within
+        0.8 to 1.25 times that range.
+    """
+    missing = [m for m in mpcs if not (front.controller == m).any()]
+    if missing:
+        raise ValueError(f"front_figure: the front has no rows of {missing} (controllers: "
+                         f"{sorted(set(front.controller))})")
+    markers = dict(zip(mpcs, ("s", "o", "^", "v"), strict=False))  # at most four MPCs are told apart
+    fig, (ax, az) = plt.subplots(1, 2, figsize=(10.0, 3.8), gridspec_kw={"width_ratios": [1.0, 1.2]})
+    pi = front[front.controller == "PI"]
+    for name in mpcs:
+        f = front[front.controller == name].sort_values("lam")
+        zoomed = f[(f.lam >= zoom_lams[0]) & (f.lam <= zoom_lams[1])]
+        for a, part in ((ax, f), (az, zoomed)):
+            a.plot(part.energy, part.tracking, marker=markers[name], ms=4, lw=1, color=COLORS[name],
+                   label=f"{name}, lambda {part.lam.min():g} ... {part.lam.max():g}")
+            p = part[part.lam == study_lam]
+            a.plot(p.energy, p.tracking, marker=markers[name], ms=10, mfc="none", color=COLORS[name],
+                   ls="none", label=f"{name}, lambda {study_lam:g} (the study's)")
+        for r in zoomed.itertuples():
+            az.annotate(f"{r.lam:g}", (r.energy, r.tracking), textcoords="offset points", xytext=(4, 3),
+                        fontsize=7, color=COLORS[name])
+    near = front[front.controller.isin(mpcs) & front.lam.between(*zoom_lams)].energy
+    e_lo, e_hi = 0.8 * near.min(), 1.25 * near.max()   # PI tunings this close are drawn in the zoom too
+    for (setting, g), marker in zip(pi.groupby("setting", sort=False), ("D", "^", "P", "X"),
+                                    strict=False):
+        kw = dict(marker=marker, ms=7, color=COLORS["PI"], ls="none", label=f"PI, {setting}")
+        ax.plot(g.energy, g.tracking, **kw)
+        inside = g[(g.energy >= e_lo) & (g.energy <= e_hi)]
+        if len(inside):
+            az.plot(inside.energy, inside.tracking, **kw)
+    for name, p in paper.items():
+        ax.plot(p["energy"], p["tracking"], marker="*", ms=10, color=COLORS.get(name, "k"), ls="none",
+                mec="k", mew=0.5, label=f"paper: {name}")
+    ax.set_xscale("log")
+    lo, hi = min(front.energy.min(), *(p["energy"] for p in paper.values())), front.energy.max()
+    ticks = [t for t in (2, 3, 5, 10, 20, 50, 100) if lo / 1.5 <= t <= hi * 1.5]
+    ax.set_xticks(ticks, [f"{t:g}" for t in ticks])
+    ax.minorticks_off()
+    ax.set_title("all of it (log energy axis)", fontsize=9)
+    az.set_title(f"lambda {zoom_lams[0]:g} to {zoom_lams[1]:g}", fontsize=9)
+    for a in (ax, az):
+        a.set_xlabel(f"energy of eq. (14) at lambda = {study_lam:g} [-]")
+    ax.set_ylabel("tracking of eq. (14) [K$^2$]")
+    handles, labels = ax.get_legend_handles_labels()
+    az.legend(handles, labels, loc="upper left", bbox_to_anchor=(1.01, 1.0), borderaxespad=0.0, fontsize=7)
+    fig.suptitle(f"Tracking against energy (mean over {int(front.seeds.max())} plant seed(s))")
+    return fig

@@ -268,10 +268,13 @@ def test_update_readme_without_markers_raises_and_leaves_the_file(tmp_path, text
     assert os.listdir(tmp_path) == ["README.md"]
 
 
-def test_repository_readme_has_the_markers_once_in_order():
-    text = (paths.ROOT / "README.md").read_text()
-    assert text.count(README_BEGIN) == 1 and text.count(README_END) == 1
-    assert text.index(README_BEGIN) < text.index(README_END)
+@pytest.mark.parametrize("name", sorted(report.BLOCKS))
+def test_every_generated_block_has_its_markers_once_in_order_in_its_page(name):
+    b = report.BLOCKS[name]
+    text = (paths.ROOT / b.page).read_text()
+    assert text.count(b.begin) == 1 and text.count(b.end) == 1, f"{b.page}: the markers of block {name!r}"
+    assert text.index(b.begin) < text.index(b.end)
+    assert report.read_block(name, paths.ROOT).strip(), f"{b.page}: block {name!r} is empty"
 
 
 # ------------------------------------------------------------------------------------------- seed study
@@ -339,6 +342,7 @@ def _without_wall_times(log: pd.DataFrame) -> pd.DataFrame:
 
 
 @pytest.mark.parametrize("name", experiments.CONTROLLERS)
+@pytest.mark.slow
 def test_closed_loop_is_deterministic(ref_models, name):
     controller = _fresh(ref_models, name)
     a = experiments.run(controller, SHORT, seed=11)
@@ -357,6 +361,7 @@ def test_closed_loop_is_deterministic(ref_models, name):
     assert not np.array_equal(a.T_feed_true.to_numpy(), c.T_feed_true.to_numpy())
 
 
+@pytest.mark.slow
 def test_closed_loop_tracks_the_step(ref_models):
     """The determinism above is about real loops: each controller brings T_feed to the 56 degC step."""
     for name in experiments.CONTROLLERS:
@@ -372,6 +377,7 @@ def test_run_rejects_an_unknown_variant(ref_models):
         experiments.run(_fresh(ref_models, "PI"), SHORT, seed=0, variant="glycol")
 
 
+@pytest.mark.slow
 def test_seed_and_delay_studies_use_the_given_lambda_and_horizon(ref_models):
     # The side studies must run the same MPC as the table: with lam = 20 and horizon = 20 the delay study's
     # row at the table's delay equals the NN-MPC costs of a direct run with those settings (exactly: the

@@ -1,12 +1,13 @@
 """The study's prose agrees with its results.
 
-Every generated block of the README (between its markers) is rendered again from the committed ``results/``
-and ``models/`` and must equal the README's text; a block whose files the committed results lack fails with
-"results/<file> is missing: run make paper". The numbers of the study outside the blocks (the plant's
-closed-form rates, the trap scan of the NN-MPC, the docs' figures of the deployed model, the overshooting PI)
-are computed here again and compared with the text. The results files are checked against each other by
-independent routes (the summary against the seed study, the hold against the hold table, ...), and the
-renderers are checked on small results folders of their own: their sentences follow the numbers.
+Every generated block of the README and docs/ (:data:`tcu_lib.study.report.BLOCKS`, between its markers) is
+rendered again from the committed ``results/`` and ``models/`` and must equal its page's text; a block whose
+files the committed results lack fails with "results/<file> is missing: run make paper". The numbers of the
+study outside the blocks (the plant's closed-form rates, the trap scan of the NN-MPC, the docs' figures of the
+deployed model, the overshooting PI) are computed here again and compared with the text. The results files are
+checked against each other by independent routes (the summary against the seed study, the hold against the
+hold table, ...), and the renderers are checked on small results folders of their own: their sentences follow
+the numbers.
 """
 
 from __future__ import annotations
@@ -31,23 +32,26 @@ from tcu_lib.study import audit, prose, report, verdict
 from tcu_lib.study import experiments as ex
 from tcu_lib.study.sensitivity import PI_OVERSHOOT
 
-README = (paths.ROOT / "README.md").read_text()
 UNIT = plant.VARIANTS[COMMITTED_VARIANT]
 
-#: Every generated block: its markers, how it is rendered from the committed files, and the files it needs.
-BLOCKS = {
-    "results (notebook 05)": (report.README_BEGIN, report.README_END,
-                              lambda: prose.results_text(paths.RESULTS), prose.RESULTS_FILES),
-    "ordering (notebook 05)": (report.ORDERING_BEGIN, report.ORDERING_END,
-                               lambda: prose.ordering_text(paths.RESULTS, paths.MODELS),
-                               (*prose.ORDERING_FILES, audit.IDENTIFICATION_FILE)),
-    "monitor (notebook 05)": (report.MONITOR_BEGIN, report.MONITOR_END,
-                              lambda: prose.monitor_text(paths.RESULTS), (prose.META,)),
-    "faults (notebook 06)": (report.FAULTS_BEGIN, report.FAULTS_END,
-                             lambda: prose.faults_text(paths.RESULTS), prose.FAULT_FILES),
-    "sensitivity (notebook 07)": (report.SENSITIVITY_BEGIN, report.SENSITIVITY_END,
-                                  lambda: verdict.sensitivity_text(paths.RESULTS), verdict.FILES),
+#: How each generated block of :data:`tcu_lib.study.report.BLOCKS` is rendered from the committed files, and
+#: the files it needs.
+RENDER = {
+    "headline": (lambda: verdict.headline_text(paths.RESULTS), verdict.HEADLINE_FILES),
+    "results": (lambda: prose.results_text(paths.RESULTS), prose.RESULTS_FILES),
+    "ordering": (lambda: prose.ordering_text(paths.RESULTS, paths.MODELS),
+                 (*prose.ORDERING_FILES, audit.IDENTIFICATION_FILE)),
+    "monitor": (lambda: prose.monitor_text(paths.RESULTS), (prose.META,)),
+    "faults": (lambda: prose.faults_text(paths.RESULTS), prose.FAULT_FILES),
+    "sensitivity": (lambda: verdict.sensitivity_text(paths.RESULTS), verdict.FILES),
 }
+#: Generated blocks of the pages that are not the study's prose, and the test that checks each.
+OTHER_BLOCKS = {"performance": "tests/test_perf.py (written by make bench from benchmarks/results/)"}
+#: Every page that may hold a generated block: the README and the pages of docs/.
+PAGES = [paths.ROOT / "README.md", *sorted((paths.ROOT / "docs").glob("*.md"))]
+DOCS_PLANT = (paths.ROOT / "docs" / "plant.md").read_text()
+DOCS_MPC = (paths.ROOT / "docs" / "mpc.md").read_text()
+DOCS_RESULTS = (paths.ROOT / "docs" / "results.md").read_text()
 
 
 def need(*files: str) -> None:
@@ -62,35 +66,40 @@ def search(pattern: str, text: str) -> re.Match | None:
     return re.search(pattern.replace(" ", r"\s+"), text)
 
 
-def between(text: str, begin: str, end: str, name: str) -> str:
-    i, j = text.find(begin), text.find(end)
-    if i < 0 or j < i:
-        pytest.fail(f"README.md lacks the markers of the {name} block: {begin!r} ... {end!r}")
-    return text[i + len(begin):j].strip("\n")
-
-
-# ============================================================================ the README's generated blocks
-@pytest.mark.parametrize("name", list(BLOCKS))
-def test_readme_block_is_rendered_from_the_committed_results(name):
-    begin, end, render, files = BLOCKS[name]
+# ============================================================================ the generated blocks
+@pytest.mark.parametrize("name", list(report.BLOCKS))
+def test_block_is_rendered_from_the_committed_results(name):
+    render, files = RENDER[name]
     need(*files)
-    expected, actual = render().strip("\n"), between(README, begin, end, name)
-    assert actual == expected, (f"README.md's {name} block is not what its files say "
+    page = report.BLOCKS[name].page
+    try:
+        actual = report.read_block(name, paths.ROOT)
+    except ValueError as e:
+        pytest.fail(str(e))
+    expected = render().strip("\n")
+    assert actual == expected, (f"{page}'s {name} block is not what its files say "
                                 f"({prose.first_difference(expected, actual)}): run make paper")
 
 
-def test_every_marker_of_the_readme_is_known_here():
-    """A block added to the README without a check here fails: every ``<!-- x:begin`` has its test."""
-    found = set(re.findall(r"<!-- (\w+):begin", README))
-    known = {b.split()[1].split(":")[0] for b, *_ in BLOCKS.values()}
-    assert found == known, f"README markers {sorted(found)}, checked blocks {sorted(known)}"
+def test_every_marker_of_the_pages_is_a_known_block_in_its_page():
+    """A block added to a page without a renderer here fails; so does a block on another page than
+    :data:`report.BLOCKS` names, or twice."""
+    assert set(RENDER) == set(report.BLOCKS)
+    found = {}
+    for page in PAGES:
+        for name in re.findall(r"<!-- (\w+):begin", page.read_text()):
+            assert name not in found, f"block {name!r} in {found[name]} and {page.name}"
+            found[name] = page.relative_to(paths.ROOT).as_posix()
+    for name in OTHER_BLOCKS:
+        found.pop(name, None)
+    assert found == {n: b.page for n, b in report.BLOCKS.items()}
 
 
-# ================================================================ numbers of the README outside the blocks
-def test_the_simulated_tcu_section_quotes_the_closed_form_rates():
+# ================================================================= numbers of the pages outside the blocks
+def test_the_plant_page_quotes_the_closed_form_rates():
     m = search(r"heats at about (\d+) K/min and cools at about (-\d+), (-\d+) and (-\d+) K/min at (\d+), "
-               r"(\d+) and (\d+) °C, and the fluid takes about (\d+) s around the loop", README)
-    assert m, "README's section 'The simulated TCU' no longer quotes the rates in the form this test reads"
+               r"(\d+) and (\d+) °C, and the fluid takes about (\d+) s around the loop", DOCS_PLANT)
+    assert m, "docs/plant.md's summary no longer quotes the rates in the form this test reads"
     heat, transit = int(m[1]), int(m[8])
     cools, temps = [int(m[i]) for i in (2, 3, 4)], [float(m[i]) for i in (5, 6, 7)]
     rates = [plant.full_power_rates(UNIT, T) for T in temps]
@@ -99,13 +108,14 @@ def test_the_simulated_tcu_section_quotes_the_closed_form_rates():
     assert round(plant.loop_transit_time(UNIT)) == transit
 
 
+@pytest.mark.slow
 def test_the_local_minima_bullet_matches_the_trap_scan():
-    """The README's trap scan (tests/test_mpc.py asserts its premise; the counts are checked here)."""
+    """docs/mpc.md's trap scan (tests/test_mpc.py asserts its premise; the counts are checked here)."""
     from test_mpc import SCAN_STARTS
 
     m = search(r"scanning (\d+) steps of (\d+)-(\d+) K from rest at (\d+)-(\d+) °C: (\d+) trapped with a "
-               r"single start, (\d+) with the start toward the target", README)
-    assert m, "README's bullet 'Local minima of the NN-MPC' no longer has the form this test reads"
+               r"single start, (\d+) with the start toward the target", DOCS_MPC)
+    assert m, "docs/mpc.md's paragraph 'Local minima of the NN-MPC' no longer has the form this test reads"
     n, lo, hi, first, last, single, multi = (int(m[i]) for i in range(1, 8))
     assert (first, last) == (min(SCAN_STARTS), max(SCAN_STARTS)) and (lo, hi) == (5, 20)
     nn = NNARX.load(paths.ROOT / "tests" / "reference" / "nnarx_one_step.json")
@@ -115,8 +125,8 @@ def test_the_local_minima_bullet_matches_the_trap_scan():
 
 
 def test_the_notes_quote_the_maximum_likelihood_fit():
-    assert search(r"drives \$q_2\$ and \$R\$ to zero", README)
-    assert search("its innovations are not white", README)
+    assert search(r"drives \$q_2\$ and \$R\$ to zero", DOCS_RESULTS)
+    assert search("its innovations are not white", DOCS_RESULTS)
     mle = LinearModel.load(paths.MODELS / "linear.json")
     assert {"q2", "R"} <= set(mle.fit_info["on_edge"]) and "q1" not in mle.fit_info["on_edge"]
     need(audit.IDENTIFICATION_FILE)

@@ -178,6 +178,20 @@ def test_map_verdicts_per_cell_and_after_holm():
     assert list(vmap[vmap.row == "NN-MPC: offset-free"].controller.unique()) == [sens.ex.NNARX_OF]
 
 
+def test_the_percentile_interval_leaves_the_adjusted_columns_empty():
+    """The percentile bootstrap gives no p-value: Table 1 and the delay table keep the Holm columns (NaN,
+    never significant) so that the tables have the same columns whatever the interval."""
+    st = synthetic_study(lambda row, size: 0.0)
+    for table in (sens.table1_summary, sens.delay_table):
+        t_, p_ = table(st), table(st, method="percentile", rng=np.random.default_rng(0))
+        assert list(p_.columns) == list(t_.columns), table.__name__
+        holm_cols = [c for c in p_.columns if c.endswith("p_holm")]
+        assert holm_cols and p_[holm_cols].isna().all().all()
+        assert not p_[[c.replace("p_holm", "significant_holm") for c in holm_cols]].any().any()
+    mpcs = sens.table1_summary(st).query("controller != 'PI'")
+    assert mpcs["total significant_holm"].all()  # the synthetic +0.2 with t intervals: decided
+
+
 def test_verdict_changes_reads_the_map_four_ways():
     st = synthetic_study(lambda row, size: -0.5 if row == "baseline" else 0.0)
     ch = sens.verdict_changes(st)
@@ -190,6 +204,7 @@ def test_verdict_changes_reads_the_map_four_ways():
     assert "agrees" not in sens.verdict_changes(st2)
 
 
+@pytest.mark.slow
 def test_the_verdict_text_is_written_from_the_results_files(tmp_path):
     """The text names the counts and cells the files hold, and its sentences follow the numbers: an NN-MPC
     cheaper than the PI after Holm makes the paper's ordering hold, a dearer one not."""

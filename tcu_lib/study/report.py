@@ -1,14 +1,16 @@
-"""Table 1 and the README's results block as text: Markdown, LaTeX (booktabs) and CSV, written atomically.
+"""Table 1 and the study's generated text: Markdown, LaTeX (booktabs) and CSV, written atomically.
 
 Everything here renders numbers computed by :mod:`tcu_lib.study.experiments`; nothing is computed anew.
-The README's generated blocks lie between the markers below; :mod:`tcu_lib.study.prose` renders them from
-the results files, and only ``make paper`` writes them (notebooks 05-07 with ``update_readme``).
+The generated blocks of the README and of docs/ lie between the markers of :data:`BLOCKS`;
+:mod:`tcu_lib.study.prose` and :mod:`tcu_lib.study.verdict` render them from the results files, and only
+``make paper`` writes them (notebooks 05-07 with ``update_readme``, :func:`write_block`).
 """
 
 from __future__ import annotations
 
 import json
 import math
+from dataclasses import dataclass
 from pathlib import Path
 
 import pandas as pd
@@ -102,26 +104,64 @@ def write_results(folder: str | Path, table: pd.DataFrame, solver: pd.DataFrame 
     return out
 
 
-README_BEGIN = "<!-- results:begin (written by notebooks/05_experiments.ipynb; do not edit by hand) -->"
-README_END = "<!-- results:end -->"
-#: The markers of the sensitivity study's block (notebook 07).
-SENSITIVITY_BEGIN = ("<!-- sensitivity:begin (written by notebooks/07_sensitivity.ipynb; do not edit by "
-                     "hand) -->")
-SENSITIVITY_END = "<!-- sensitivity:end -->"
-#: The markers of notebook 05's block "Does the paper's ordering hold on the simulated TCU?".
-ORDERING_BEGIN = "<!-- ordering:begin (written by notebooks/05_experiments.ipynb; do not edit by hand) -->"
-ORDERING_END = "<!-- ordering:end -->"
-#: The markers of notebook 05's check of the plausibility monitor's limit (The MPC).
-MONITOR_BEGIN = "<!-- monitor:begin (written by notebooks/05_experiments.ipynb; do not edit by hand) -->"
-MONITOR_END = "<!-- monitor:end -->"
-#: The markers of notebook 06's findings of the fault table (The MPC).
-FAULTS_BEGIN = "<!-- faults:begin (written by notebooks/06_robustness.ipynb; do not edit by hand) -->"
-FAULTS_END = "<!-- faults:end -->"
+@dataclass(frozen=True)
+class Block:
+    """A generated block of the study's text: ``name``, the repository page that holds it (``page``, relative
+    to the study folder's root), and the notebook that writes it. Its markers are :attr:`begin` and
+    :attr:`end`."""
+
+    name: str
+    page: str
+    notebook: str
+
+    @property
+    def begin(self) -> str:
+        return f"<!-- {self.name}:begin (written by notebooks/{self.notebook}; do not edit by hand) -->"
+
+    @property
+    def end(self) -> str:
+        return f"<!-- {self.name}:end -->"
+
+
+#: Every generated block, by name: the README's headline, and the pages of docs/ that hold the rest.
+BLOCKS = {b.name: b for b in (
+    Block("headline", "README.md", "07_sensitivity.ipynb"),
+    Block("results", "docs/results.md", "05_experiments.ipynb"),
+    Block("ordering", "docs/results.md", "05_experiments.ipynb"),
+    Block("sensitivity", "docs/results.md", "07_sensitivity.ipynb"),
+    Block("monitor", "docs/mpc.md", "05_experiments.ipynb"),
+    Block("faults", "docs/mpc.md", "06_robustness.ipynb"),
+)}
+README_BEGIN, README_END = BLOCKS["results"].begin, BLOCKS["results"].end
+
+
+def write_block(name: str, text: str, root: str | Path) -> Path:
+    """Write the generated block ``name`` (:data:`BLOCKS`) into its page under ``root`` (the study folder:
+    the repository for ``make paper``; only its full run calls this)."""
+    b = BLOCKS[name]
+    return update_readme(Path(root) / b.page, text, b.begin, b.end)
+
+
+def read_block(name: str, root: str | Path) -> str:
+    """The text between the markers of block ``name`` in its page under ``root``.
+
+    Raises
+    ------
+    ValueError
+        The page lacks the markers.
+    """
+    b = BLOCKS[name]
+    page = Path(root) / b.page
+    text = page.read_text()
+    i, j = text.find(b.begin), text.find(b.end)
+    if i < 0 or j < i:
+        raise ValueError(f"{page}: the markers of block {name!r} are missing ({b.begin!r} ... {b.end!r})")
+    return text[i + len(b.begin):j].strip("\n")
 
 
 def update_readme(readme: str | Path, block: str, begin: str = README_BEGIN, end: str = README_END) -> Path:
-    """Replace the text between the markers ``begin`` and ``end`` (default: notebook 05's results block,
-    :data:`README_BEGIN`, :data:`README_END`) in ``readme`` with ``block``.
+    """Replace the text between the markers ``begin`` and ``end`` (default: notebook 05's results block) in
+    the page ``readme`` with ``block`` (:func:`write_block` names the page and markers of a block).
 
     Raises
     ------

@@ -417,7 +417,8 @@ def table1_summary(study: Study, *, method: str = METHOD, rng: np.random.Generat
                    confidence: float = 0.95) -> pd.DataFrame:
     """Table 1 over the plant seeds: mean costs, and per cost the seed-paired difference to the PI with its
     interval, p-value and Holm-adjusted p-value (the family: every MPC row and cost of the table) and the
-    share of seeds on which the controller is cheaper."""
+    share of seeds on which the controller is cheaper. With ``method="percentile"`` (no p-values) the
+    adjusted columns are NaN and False."""
     t = select(study.table, study.table1)
     out = None
     for value in ("tracking", "energy", "total"):
@@ -435,6 +436,11 @@ def table1_summary(study: Study, *, method: str = METHOD, rng: np.random.Generat
             out.at[i, f"{v} p_holm"] = p
         for v in ("tracking", "energy", "total"):
             out[f"{v} significant_holm"] = (out[f"{v} p_holm"] < 1.0 - confidence).to_numpy(dtype=bool)
+    else:  # the percentile bootstrap has no p-value to adjust: no verdict after Holm (as in map_table)
+        for v in ("tracking", "energy", "total"):
+            out[f"{v} p_holm"] = np.nan
+        for v in ("tracking", "energy", "total"):
+            out[f"{v} significant_holm"] = False
     order = {c: i for i, c in enumerate(ex.ALL_CONTROLLERS)}  # the paper's rows first, in its order
     return out.sort_values("controller", key=lambda c: c.map(order)).reset_index(drop=True)
 
@@ -481,4 +487,8 @@ def delay_table(study: Study, *, method: str = METHOD, rng: np.random.Generator 
             d[f"{v} p_holm"] = np.nan
             d.loc[fam, f"{v} p_holm"] = part
             d[f"{v} significant_holm"] = (d[f"{v} p_holm"] < 1.0 - confidence).to_numpy(dtype=bool)
+    else:  # no p-values to adjust (see table1_summary)
+        for v in ("tracking", "total"):
+            d[f"{v} p_holm"] = np.nan
+            d[f"{v} significant_holm"] = False
     return d

@@ -317,3 +317,60 @@ def shape_of_differences(diffs: pd.DataFrame, value: str = "difference", by: Seq
     m2 = float((c ** 2).mean())
     return {"skewness": float((c ** 3).mean() / m2 ** 1.5),
             "excess_kurtosis": float((c ** 4).mean() / m2 ** 2 - 3), "values": int(a.size)}
+
+
+#: The files of the README's headline (notebook 05's Table 1 beside notebook 07's files).
+HEADLINE_FILES = ("table1.csv", "table1_provenance.json", "sensitivity_table1.csv", "verdict_map.csv",
+                  "sensitivity_meta.json")
+
+
+def headline_text(folder: str | Path) -> str:
+    """The README's headline, from the results files in ``folder``: Table 1 of one run with the paper's
+    numbers beside ours, and what the study over seeds and conditions says of the paper's claim (the
+    details: docs/results.md)."""
+    folder = Path(folder)
+    missing = [f for f in HEADLINE_FILES if not (folder / f).is_file()]
+    if missing:
+        raise FileNotFoundError(f"headline_text: {folder} lacks {missing} (run notebooks 05 and 07 into it)")
+    t = pd.read_csv(folder / "table1.csv")
+    t1 = pd.read_csv(folder / "sensitivity_table1.csv").set_index("controller")
+    vmap = pd.read_csv(folder / "verdict_map.csv")
+    meta = json.loads((folder / "sensitivity_meta.json").read_text())
+    seed = json.loads((folder / "table1_provenance.json").read_text())["parameters"]["seed"]
+
+    def paper(v: float) -> str:
+        return "–" if pd.isna(v) else f"{v:.2f}"
+
+    lines = [f"**Table 1 on the simulated TCU** (one run, plant seed {seed}; beside it the paper's Table 1, "
+             "measured on a real unit with a profile it does not publish, so only the orderings compare):",
+             "",
+             "| controller | tracking | energy | total | paper: tracking | energy | total |",
+             "|---|---|---|---|---|---|---|"]
+    for r in t.to_dict("records"):
+        lines.append(f"| {r['controller']} | {r['tracking']:.2f} | {r['energy']:.2f} | {r['total']:.2f} | "
+                     f"{paper(r['paper_tracking'])} | {paper(r['paper_energy'])} | "
+                     f"{paper(r['paper_total'])} |")
+    paper_rows = [c for c in ("PI", "Linear MPC, MLE noise model", "NN-MPC") if c in set(t.controller)]
+    one = t.set_index("controller").loc[paper_rows]
+    best, best_energy = one.total.idxmin(), one.energy.idxmin()
+    nn = t1.loc["NN-MPC"]
+    word = _word(nn["total - PI"], bool(nn["total significant_holm"]), "dearer", "cheaper")
+    word = {"dearer": "higher than the PI's", "cheaper": "lower than the PI's"}.get(
+        word, "neither lower nor higher than the PI's")
+    n1, cells = int(t1.n.max()), len(vmap)
+    v = vmap.verdict_holm.value_counts()
+    small = vmap[vmap.steps == "4-5 K"].verdict_holm
+    large = vmap[vmap.steps == "8-20 K"].verdict_holm
+    holds = {True: "holds", False: "does not hold"}
+    lines += ["", f"- In this run the paper's energy ranking {holds[best_energy == 'NN-MPC']} (lowest energy "
+              f"of the paper's rows: {best_energy}; the paper's: NN-MPC) and its total ranking "
+              f"{holds[best == 'NN-MPC']} (lowest total: {best}; the paper's: NN-MPC).",
+              f"- Over {n1} plant seeds the NN-MPC's total is {word} after Holm's correction "
+              f"({fmt_ci(nn['total - PI'], nn['total ci_low'], nn['total ci_high'])}).",
+              f"- Over {cells} conditions of the verdict map ({int(meta['map_seeds'])} seeds each) the "
+              f"NN-MPC (or its offset-free form, a row of the map) is cheaper than the PI in "
+              f"{int(v.get('cheaper', 0))}, dearer in {int(v.get('dearer', 0))} and undecided in "
+              f"{int(v.get('undecided', 0))} after Holm's correction: cheaper in "
+              f"{int((small == 'cheaper').sum())} of {len(small)} rows with steps of 4-5 K, in "
+              f"{int((large == 'cheaper').sum())} of {len(large)} with steps of 8-20 K."]
+    return "\n".join(lines)
