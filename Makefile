@@ -8,6 +8,7 @@ PYTHON ?= python3
 VENV   := .venv
 BIN    := $(VENV)/bin
 STAMP  := $(VENV)/.installed
+EDITABLE := $(VENV)/.editable
 # pip on this machine image lists extra local indexes that print a warning per package; hide only those lines.
 QUIET  := grep -v "is ignored: it is neither a file nor a directory" || true
 # Single-threaded BLAS/torch: reductions run in a fixed order, so results are byte-reproducible.
@@ -30,23 +31,29 @@ export MKL_ENABLE_INSTRUCTIONS := AVX2
 export DASK_DISTRIBUTED__WORKER__PROFILE__ENABLED := False
 export DASK_DISTRIBUTED__ADMIN__TICK__INTERVAL := 1s
 
-.PHONY: help env lock paper sweep scheduler worker test typecheck mutation refs bench lab strip hooks clean
+.PHONY: help env lock paper sweep scheduler worker test test-fast typecheck mutation refs bench book lab strip hooks \
+	clean dask-certs
 
 help: ## List the targets
 	@echo "TCU study: learning-based MPC of a temperature control unit"
-	@grep -E '^[a-z]+:.*## ' $(MAKEFILE_LIST) | awk 'BEGIN {FS = ":.*## "}; {printf "  make %-9s %s\n", $$1, $$2}'
+	@grep -E '^[a-z-]+:.*## ' $(MAKEFILE_LIST) | awk 'BEGIN {FS = ":.*## "}; {printf "  make %-10s %s\n", $$1, $$2}'
 
-env: $(STAMP) ## Build .venv from environment.lock (only from it, hashes checked)
+env: $(STAMP) $(EDITABLE) ## Build .venv from environment.lock (only from it, hashes checked)
 
-$(STAMP): environment.lock pyproject.toml
+# The environment is rebuilt only when the lock changes; a change of pyproject.toml (tool settings, entry
+# points) re-installs the project alone, in a few seconds.
+$(STAMP): environment.lock
 	@echo "==> building $(VENV) from environment.lock"
 	@start=$$(date +%s); \
 	rm -rf $(VENV); \
 	$(PYTHON) -m venv $(VENV); \
 	$(BIN)/pip install --quiet --require-hashes -r environment.lock 2>&1 | { $(QUIET); }; \
-	$(BIN)/pip install --quiet --no-deps --no-build-isolation -e . 2>&1 | { $(QUIET); }; \
 	touch $(STAMP); \
 	echo "==> environment ready in $$(( $$(date +%s) - start )) s"
+
+$(EDITABLE): pyproject.toml $(STAMP)
+	@$(BIN)/pip install --quiet --no-deps --no-build-isolation -e . 2>&1 | { $(QUIET); }
+	@touch $(EDITABLE)
 
 lock: ## Re-resolve requirements.in into environment.lock (with hashes)
 	@test -x build/lock-env/bin/uv || { $(PYTHON) -m venv build/lock-env && build/lock-env/bin/pip install --quiet uv 2>&1 | { $(QUIET); }; }
@@ -63,31 +70,47 @@ lock: ## Re-resolve requirements.in into environment.lock (with hashes)
 # water study there). Without ROOT the committed folders are written, which only the water unit may do.
 paper: env ## Run the whole study: notebooks 01.. in order into build/, outputs to data/ models/ figures/ results/
 	$(BIN)/python -m tcu_lib.pipeline $(if $(ROOT),--root $(ROOT)) $(if $(VARIANT),-p variant $(VARIANT))
+	$(if $(ROOT),,$(BIN)/python -m tcu_lib.perf page)
 
 # The larger grid of notebook 07 (20 seeds per map cell, no reference grid beyond them, 5 per front point) into
 # build/sweep, on the committed study's data and models; SCHEDULER=tcp://host:8786 runs it on your cluster.
-sweep: env ## Notebook 07's sensitivity study on a larger grid, into build/sweep (see the README)
-	$(BIN)/python -m tcu_lib.pipeline notebooks/07_sensitivity.ipynb --root build/sweep \
+sweep: env ## Notebook 07's sensitivity study on a larger grid, into build/sweep (see docs/sensitivity.md)
+	$(if $(DASK_CERTS),TCU_DASK_CERTS=$(abspath $(DASK_CERTS))) $(BIN)/python -m tcu_lib.pipeline \
+	  notebooks/07_sensitivity.ipynb --root build/sweep \
 	  -p data_dir $(CURDIR)/data -p models_dir $(CURDIR)/models -p map_seeds 20 -p reference_seeds 0 \
 	  -p front_seeds 5 \
 	  $(if $(SCHEDULER),-p scheduler $(SCHEDULER))
 
 # A cluster of your own for `make sweep SCHEDULER=...`: `make scheduler` on one machine, `make worker
-# SCHEDULER=tcp://HOST:8786` on each (one single-threaded worker per core, with the exports above).
-scheduler: env ## Start a Dask scheduler for make sweep (prints its address tcp://HOST:8786)
-	$(BIN)/dask scheduler
+# SCHEDULER=tcp://HOST:8786` on each (one single-threaded worker per core, with the exports above). Across
+# machines use TLS: `make dask-certs` once, copy ca.pem, node.pem and node-key.pem of DASK_CERTS to every
+# machine (ca-key.pem stays), then `make scheduler DASK_CERTS=DIR`, `make worker DASK_CERTS=DIR
+# SCHEDULER=tls://HOST:8786` and `make sweep DASK_CERTS=DIR SCHEDULER=tls://HOST:8786` (docs/sensitivity.md).
+# Dashboards listen on 127.0.0.1 only (reach the scheduler's through `ssh -L 8787:127.0.0.1:8787 HOST`).
+DASK_CERTS_DEFAULT := build/dask-certs
+DASK_TLS = $(if $(DASK_CERTS),--tls-ca-file $(DASK_CERTS)/ca.pem --tls-cert $(DASK_CERTS)/node.pem \
+  --tls-key $(DASK_CERTS)/node-key.pem)
+dask-certs: env ## Make the TLS certificates of a Dask cluster in DASK_CERTS (default build/dask-certs)
+	$(BIN)/python -m tcu_lib.study.cluster_certs $(or $(DASK_CERTS),$(DASK_CERTS_DEFAULT))
 
-worker: env ## Start Dask workers on this machine for the scheduler SCHEDULER=tcp://HOST:8786
+scheduler: env ## Start a Dask scheduler for make sweep (prints its address; tls:// with DASK_CERTS=DIR)
+	$(BIN)/dask scheduler --dashboard-address 127.0.0.1:8787 $(if $(DASK_CERTS),--protocol tls $(DASK_TLS))
+
+worker: env ## Start Dask workers on this machine for the scheduler SCHEDULER=tcp://HOST:8786 (or tls://)
 	@test -n "$(SCHEDULER)" || { echo "make worker: give the scheduler's address, SCHEDULER=tcp://HOST:8786"; exit 2; }
-	$(BIN)/dask worker $(SCHEDULER) --nworkers $$(nproc) --nthreads 1
+	$(BIN)/dask worker $(SCHEDULER) --nworkers $$(nproc) --nthreads 1 --no-dashboard $(DASK_TLS)
 
 test: env typecheck ## Type-check tcu_lib, then run the tests, the doctests and every notebook in quick mode
-	$(BIN)/python -m pytest -n 2 --dist loadfile
+	$(BIN)/python -m pytest -n 2 --dist loadscope --no-loadscope-reorder
+
+# The edit loop (CONTRIBUTING.md): every test but the notebooks, the browser, the book and the slow ones
+test-fast: env ## The tests without the slow, notebook, browser and book ones (about 2 minutes; see CONTRIBUTING)
+	$(BIN)/python -m pytest -n 2 --dist loadscope --no-loadscope-reorder -m "not slow and not notebook and not browser"
 
 typecheck: env ## Check tcu_lib with mypy (settings in pyproject.toml)
 	$(BIN)/mypy
 
-mutation: env ## Mutation run on the modulator, the PI and the metrics (mutmut, ~5 min; see README)
+mutation: env ## Mutation run on the modulator, the PI and the metrics (mutmut, ~5 min; see CONTRIBUTING.md)
 	rm -rf mutants && mkdir -p build
 	$(BIN)/mutmut run > build/mutmut.log 2>&1 || { tail -20 build/mutmut.log; exit 1; }
 	$(BIN)/mutmut export-cicd-stats > /dev/null
@@ -104,6 +127,10 @@ bench: env ## Run the speed benchmarks (tables and ratios; no assertions); do-mp
 	  $$($(BIN)/python -c 'import tomllib; print(*tomllib.load(open("pyproject.toml", "rb"))["project"]["optional-dependencies"]["bench"])') \
 	  2>&1 | { $(QUIET); }
 	@for b in benchmarks/bench_*.py; do echo "==> $$b"; $(BIN)/python $$b; done
+	$(BIN)/python -m tcu_lib.perf page
+
+book: env ## Render README, docs/ and the executed notebooks of make paper as a book into build/book/html
+	$(BIN)/python -m tcu_lib.book
 
 strip: env ## Strip outputs and execution counts from notebooks/*.ipynb (what the git filter does on commit)
 	$(BIN)/nbstripout notebooks/*.ipynb

@@ -99,6 +99,7 @@ def test_the_centred_map_equals_the_covariance_of_centred_segments():
     np.testing.assert_allclose(centred_map(TRUE, L, 6, [20, 35]), num / den[:, None], rtol=0, atol=1e-13)
 
 
+@pytest.mark.slow
 def test_centring_removes_a_steady_model_error_per_hold():
     """Eq. (4) with a constant term in x^1, redrawn per hold of 100 steps in +-0.05 K per step (a model error
     steady at each operating point, as the missing heat losses): with the innovations centred per hold ALS
@@ -114,6 +115,7 @@ def test_centring_removes_a_steady_model_error_per_hold():
     assert raw.q1 > 1.5e-2
 
 
+@pytest.mark.slow
 def test_damping_finds_the_fixed_point_that_the_plain_iteration_circles(tmp_path):
     """The example heater-only logs of tcu_lib.byo, imported as its command does, with the loss model that
     notebook 02's quick run fits to them (its parameters, rounded) and that run's settle_s of 120 s: the plain

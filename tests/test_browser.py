@@ -26,6 +26,8 @@ import pytest
 
 from tcu_lib import paths
 
+pytestmark = [pytest.mark.browser, pytest.mark.slow]
+
 NOTEBOOK = "01_data_collection_pi.ipynb"
 #: Seconds to wait for JupyterLab to answer, and for the notebook to finish (it runs in about 15 s).
 START_S, RUN_S = 60, 300

@@ -25,7 +25,7 @@ from tcu_lib.models.linear import LinearModel
 from tcu_lib.models.nnarx import NNARX
 from tcu_lib.plant import TCUPlant
 
-pytestmark = pytest.mark.xdist_group("compiled")
+pytestmark = pytest.mark.slow
 NP = 30
 
 

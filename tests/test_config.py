@@ -17,6 +17,7 @@ from tcu_lib.study import experiments as ex
 PI = cf.ExperimentConfig("PI", Kp=0.4, Ki=0.002, profile=cf.Profile(quick=True), seed=3)
 
 
+@pytest.mark.slow
 def test_the_key_is_the_same_in_every_process():
     """Python's own hash() is salted per process; the key is a hash of the canonical JSON. Recorded value:
     the key this test printed when the schema was written (a changed field or default changes it, which

@@ -31,6 +31,7 @@ def identification() -> tuple[LinearModel, list[pd.DataFrame]]:
     return paper, logs
 
 
+@pytest.mark.slow
 def test_the_deployed_model_takes_the_loss_term_the_test_asks_for(identification):
     """The simulated unit loses heat, and the likelihood-ratio test rejects eq. (4) without the term
     (measured: statistic 78, p = 6e-18): the deployed model has it, with the ALS noise model of those
@@ -59,6 +60,7 @@ def test_the_deployed_model_takes_the_loss_term_the_test_asks_for(identification
     assert fitted.structure == "loss" and fitted.test is None and fitted.model.ell == chosen.model.ell
 
 
+@pytest.mark.slow
 def test_a_test_that_cannot_be_made_keeps_the_papers_dynamics(identification):
     """A loss model fitted on other data (here: on the first log alone) is not a maximum on these: the
     likelihood-ratio test refuses the pair, and the deployed model keeps eq. (4) and says why."""

@@ -30,6 +30,7 @@ def test_the_settings_are_the_notebooks_defaults():
     assert identify.Condition().data_seed == ast.literal_eval(declared[NB1]["seed"]["default"])
 
 
+@pytest.mark.slow
 def test_the_study_unit_collects_the_committed_data_set(tmp_path):
     """Condition() is notebook 01 with its defaults: the same experiment files, byte for byte."""
     data = identify.collect_data(identify.Condition(), tmp_path / "data")
@@ -38,6 +39,7 @@ def test_the_study_unit_collects_the_committed_data_set(tmp_path):
     assert shas == [e["sha256"] for e in committed["experiments"]]
 
 
+@pytest.mark.slow
 def test_a_quick_condition_identifies_three_models_the_same_way_twice():
     c = identify.Condition(variant="oil", nnarx_seed=1, quick=True)
     a, b = identify.identify(c), identify.identify(c)

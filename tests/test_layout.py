@@ -18,8 +18,10 @@ import pytest
 from tcu_lib import paths
 
 LIB = paths.ROOT / "tcu_lib"
-LAYERS = [{"settings", "checks", "events", "paths", "io", "protocols", "plotting", "parameters", "__init__"},
-          {"plant"}, {"loop"}, {"data"}, {"models"}, {"control"}, {"study"}, {"pipeline", "byo"}]
+LAYERS = [{"settings", "checks", "events", "paths", "io", "protocols", "plotting", "parameters", "perf",
+           "__init__"},
+          {"plant"}, {"loop"}, {"data"}, {"models"}, {"control"}, {"study"},
+          {"pipeline", "byo", "book", "live"}]
 LAYER = {unit: i for i, units in enumerate(LAYERS) for unit in units}
 #: Modules longer than this must say why at their top (a line starting with "Length:" in the docstring).
 MAX_LINES = 500

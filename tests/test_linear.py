@@ -107,6 +107,7 @@ def test_noise_variance_on_the_boundary_warns():
     assert any(w.startswith("q2") for w in m.fit_info["warnings"])
 
 
+@pytest.mark.slow
 def test_variances_driven_to_zero_are_held_on_the_edge_without_standard_error():
     # Truth with q2 and R both negligible: the likelihood drives them to zero. The fit must not fail; it
     # holds them on the edge (no SE, listed in on_edge) and gives the others SEs from the free Hessian block.
@@ -448,6 +449,7 @@ def _z_scores(m: LinearModel, truth: LinearModel) -> dict:
             if np.isfinite(z)}
 
 
+@pytest.mark.slow
 def test_loss_fit_recovers_truth_within_4_standard_errors(loss_comparison, loss_experiments):
     m = loss_comparison.full
     info = m.fit_info
@@ -470,6 +472,7 @@ def test_loss_fit_recovers_truth_within_4_standard_errors(loss_comparison, loss_
     assert np.linalg.eigvalsh(cov)[0] > 0
 
 
+@pytest.mark.slow
 def test_loss_fit_with_fixed_T_loss(loss_comparison, loss_experiments):
     with warnings.catch_warnings():
         warnings.simplefilter("error")
@@ -509,6 +512,7 @@ def test_likelihood_ratio_test_rejects_the_paper_model_on_data_with_a_loss(loss_
 BURN_IN_ROWS = 10  # the default burn-in of fit_mle
 
 
+@pytest.mark.slow
 def test_likelihood_ratio_test_keeps_its_nominal_level_without_a_loss():
     """Data from the paper's model: the LR test of the loss term rejects at about its nominal rate.
 
@@ -553,6 +557,7 @@ def test_heater_only_data_fix_b_c_at_zero():
     assert set(z) == {"a", "b_h", "q1", "q2", "R"} and max(abs(v) for v in z.values()) < 4.0, z
 
 
+@pytest.mark.slow
 def test_heater_only_unit_with_a_loss_is_identified():
     rng = np.random.default_rng(5)
     exps = [heater_only(HEATER_TRUTH, 2000, rng), heater_only(HEATER_TRUTH, 2000, rng)]

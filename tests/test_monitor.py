@@ -190,6 +190,7 @@ def monitor(models) -> PlausibilityMonitor:
 
 
 @pytest.mark.parametrize("name", experiments.CONTROLLERS)
+@pytest.mark.slow
 def test_no_false_alarm_on_the_study_profile(models, monitor, name):
     """The whole Table 1 profile (steps of up to 20 K at full power) without a fault: no alarm, and the run
     is the run without the monitor, bit for bit (apart from the alarm column and wall times)."""
@@ -233,6 +234,7 @@ def test_a_stuck_logger_is_noticed_after_the_step_and_the_heater_goes_off(models
 
 
 @pytest.mark.parametrize("name", experiments.CONTROLLERS)
+@pytest.mark.slow
 def test_a_spike_never_reaches_the_controller(models, monitor, name):
     """+20 K for 5 s: the rate and gap alarms are up at once, the controller reads the return sensor; over
     the following minute its heater input departs from the run without the spike by less than half as much

@@ -278,6 +278,7 @@ def test_linear_solution_terminal_bounds_and_model(lin, formulation):
     np.testing.assert_allclose(x[-1], [r, r], atol=1e-6)
 
 
+@pytest.mark.slow
 def test_formulations_agree_from_a_common_guess(nn, nn_state, lin):
     """Same objective from the same initial guess: lifted vs the paper's multiple shooting (vs single)."""
     # tight IPOPT tolerance so that the comparison measures the formulations, not the stopping test
@@ -646,6 +647,7 @@ def trap_nn() -> NNARX:
     return NNARX.load(paths.ROOT / "tests" / "reference" / "nnarx_one_step.json")
 
 
+@pytest.mark.slow
 def test_the_trap_fixture_has_local_minima_a_single_start_keeps(trap_nn):
     """The premise: from the warm start and the equilibrium guess alone, IPOPT keeps the input at zero
     after some steps up (measured: 4 of the 52) and reports success with a relaxed terminal constraint."""
@@ -656,6 +658,7 @@ def test_the_trap_fixture_has_local_minima_a_single_start_keeps(trap_nn):
     assert (trapped.r > trapped.T_from).all() and (trapped.u0_heat < 1e-6).all()  # sitting still
 
 
+@pytest.mark.slow
 def test_no_step_of_the_scan_is_trapped(trap_nn):
     """With the start that heads for the target (the default for the NNARX) no step is trapped: every
     relaxed plan belongs to a step the hard problem cannot reach either, and it drives the right actuator."""
@@ -667,6 +670,7 @@ def test_no_step_of_the_scan_is_trapped(trap_nn):
     assert (up.u0_heat > 0.99).all() and (down.u0_cool > 0.99).all()
 
 
+@pytest.mark.slow
 def test_the_nn_mpc_reaches_every_step_up_within_six_minutes(trap_nn):
     """Closed loop on the simulated plant (seed 7): each step up is reached (true feed temperature within
     0.5 K of the reference) within 6 minutes; with a single start the same model never leaves 40 degC."""

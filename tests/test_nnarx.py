@@ -596,6 +596,7 @@ def test_model_argument_errors():
         model.fit_scaling(df, input_bounds=(0.0, [1.0, 1.0, 1.0]))
 
 
+@pytest.mark.slow
 def test_training_leaves_torch_s_global_random_state_alone(data):
     """train() draws from its own generators only: the global torch RNG is the same before and after."""
     train, val = data

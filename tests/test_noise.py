@@ -63,6 +63,7 @@ def test_the_deployed_linear_mpc_holds_on_the_need_elsewhere_too(models, T):
     assert (h["heat"] == 0.0) if T == 40.0 else (h["cool"] == 0.0), h
 
 
+@pytest.mark.slow
 def test_the_sweep_shows_the_mechanism(models):
     """Only the filter's q1 changes (R and q2 of the deployed filter). With the paper's dynamics the gain on
     x1 and the hold energy rise with q1 / R: at q1/R = 0.01 the filter barely follows the sensor (K1 near

@@ -1,11 +1,10 @@
 """Every numbered notebook: committed clean, documented parameters, and executed by papermill in quick mode.
 
-`make test` distributes tests by file (`--dist loadfile`), so these run in order on one worker.
-
-The notebooks run in order in one temporary study folder (data, models, figures, results under it, set as
-the pipeline sets it), so each one reads what the previous ones wrote there, and nothing is written over
-the committed outputs. The last tests run notebooks as a student would, without the pipeline: their outputs
-go to the scratch folder, and bad parameters stop them in their checks cell.
+The notebooks run in order in one temporary study folder, the quick study of ``tests/conftest.py`` (data,
+models, figures, results under it, set as the pipeline sets it), so each one reads what the previous ones
+wrote there, and nothing is written over the committed outputs. The last tests run notebooks as a student
+would, without the pipeline: their outputs go to the scratch folder, and bad parameters stop them in their
+checks cell.
 """
 
 import json
@@ -14,19 +13,20 @@ import sys
 
 import papermill as pm
 import pytest
+from conftest import committed_outputs
 from papermill.exceptions import PapermillExecutionError
 
 from tcu_lib import paths
 from tcu_lib.pipeline import main as pipeline_main
-from tcu_lib.pipeline import numbered_notebooks, run_notebook, study_folder
+from tcu_lib.pipeline import numbered_notebooks
 
 NOTEBOOKS = numbered_notebooks()
 IDS = [nb.stem for nb in NOTEBOOKS]
 
 
 @pytest.fixture(scope="session")
-def study_root(tmp_path_factory):
-    return tmp_path_factory.mktemp("study")
+def study_root(quick_study):
+    return quick_study.root
 
 
 def test_notebooks_exist():
@@ -51,25 +51,19 @@ def test_notebook_is_committed_clean_and_documented(nb):
 
 @pytest.mark.notebook
 @pytest.mark.parametrize("nb", NOTEBOOKS, ids=IDS)
-def test_notebook_runs_in_quick_mode(nb, study_root):
-    before = committed_outputs()
-    with study_folder(study_root):
-        run_notebook(nb, study_root / "build" / nb.name, {"quick": True})
-    # the quick run wrote into the temporary study folder, never over the committed outputs
-    assert committed_outputs() == before, f"{nb.name} in quick mode changed files in the committed folders"
+def test_notebook_runs_in_quick_mode(nb, quick_study):
+    assert nb.name not in quick_study.failed, quick_study.failed[nb.name]
 
 
-def committed_outputs():
-    """(path, size, mtime) of every file in the committed output folders."""
-    out = set()
-    for folder in (paths.DATA, paths.MODELS, paths.FIGURES, paths.RESULTS):
-        for f in folder.rglob("*") if folder.exists() else ():
-            st = f.stat()
-            out.add((str(f), st.st_size, st.st_mtime_ns))
-    return out
+@pytest.mark.notebook
+def test_the_quick_study_leaves_the_committed_outputs_as_they_are(quick_study):
+    """The quick runs wrote into the temporary study folder, never over the committed outputs or the
+    generated blocks of README.md and docs/."""
+    assert not quick_study.changed_committed, "the quick study changed files in the committed folders"
 
 
 @pytest.mark.parametrize("nb", NOTEBOOKS, ids=IDS)
+@pytest.mark.slow
 def test_help_notebook_lists_every_parameter(nb):
     """``papermill --help-notebook`` parses every line of the parameters cell: each annotated name appears
     with its comment (a comment papermill cannot parse drops the parameter from the help)."""
@@ -115,7 +109,7 @@ def test_a_run_outside_the_pipeline_writes_to_the_scratch_folder(monkeypatch, st
     inputs from the quick study): the committed outputs and the README stay as they are, the results are in
     build/work/results."""
     monkeypatch.delenv(paths.ENV_ROOT, raising=False)
-    before, readme = committed_outputs(), (paths.ROOT / "README.md").read_bytes()
+    before = committed_outputs()  # with README.md and the docs pages of the generated blocks
     out = paths.SCRATCH / "results" / "table1.csv"
     out.unlink(missing_ok=True)
     nb = paths.NOTEBOOKS / "05_experiments.ipynb"
@@ -123,5 +117,5 @@ def test_a_run_outside_the_pipeline_writes_to_the_scratch_folder(monkeypatch, st
                         progress_bar=False, parameters={"quick": True, "lam": 10.0, "n_seeds": 1,
                                                         "data_dir": str(study_root / "data"),
                                                         "models_dir": str(study_root / "models")})
-    assert committed_outputs() == before and (paths.ROOT / "README.md").read_bytes() == readme
+    assert committed_outputs() == before
     assert out.exists()

@@ -195,6 +195,7 @@ def hold_offset(controller, T: float, seed: int = 11) -> tuple[float, float]:
 
 
 @pytest.mark.parametrize("name", ["deployed", "nnarx"])
+@pytest.mark.slow
 def test_holds_from_40_to_75_degC_are_offset_free(committed, name):
     """30-minute holds, plant seed 11 (the issue's protocol): with the option the mean measured offset is
     within 0.1 K at every temperature; without it at least one temperature misses by more; the true offset of
@@ -214,6 +215,7 @@ def test_holds_from_40_to_75_degC_are_offset_free(committed, name):
     assert max(abs(v) for v in without) > 0.1 > max(abs(v) for v in with_)
 
 
+@pytest.mark.slow
 def test_table1_plateaus_with_and_without_the_option(committed):
     """Table 1's profile, plant seed 7: the deployed linear MPC without the option ends a plateau more than
     a kelvin below the reference; with it every plateau ends within 0.2 K (measured) and the mean over the

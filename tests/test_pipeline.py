@@ -14,7 +14,10 @@ import pandas as pd
 import pytest
 
 from tcu_lib import paths
+from tcu_lib.control.estimators import detectable
+from tcu_lib.models.linear import LinearModel
 from tcu_lib.pipeline import main, parse_value
+from tcu_lib.study import experiments as ex
 
 
 def test_parse_value_reads_like_papermill():
@@ -22,15 +25,22 @@ def test_parse_value_reads_like_papermill():
         True, False, None, 3, -3, 0.5, 1e-3, "oil", "3a"]
 
 
+# Each quick pipeline in a class of its own: `make test` (`--dist loadscope`) runs them side by side.
 @pytest.mark.notebook
-def test_quick_pipeline_on_the_long_circuit(tmp_path):
+class TestQuickPipelineOnTheLongCircuit:
+    def test_it(self, tmp_path):
+        quick_pipeline_on_the_long_circuit(tmp_path)
+
+
+def quick_pipeline_on_the_long_circuit(tmp_path):
     folders = (paths.DATA, paths.MODELS, paths.RESULTS)
     committed = {p: p.stat().st_mtime_ns for d in folders for p in d.iterdir()}
     assert main(["--quick", "--root", str(tmp_path), "-p", "variant", "long_circuit"]) == 0
     manifest = json.loads((tmp_path / "data" / "manifest.json").read_text())
     assert manifest["variant"] == "long_circuit" and manifest["overrides"] == {}
     table = pd.read_csv(tmp_path / "results" / "table1.csv")
-    assert (table.variant == "long_circuit").all() and len(table) == 4
+    assert (table.variant == "long_circuit").all()
+    assert list(table.controller) == list(ex.ALL_CONTROLLERS)  # the heat-loss model: both offset-free rows
     record = json.loads((tmp_path / "results" / "table1_provenance.json").read_text())
     assert record["variant"] == "long_circuit"
     assert record["data"]["experiments"] == {e["file"]: e["sha256"] for e in manifest["experiments"]}
@@ -43,7 +53,12 @@ def test_quick_pipeline_on_the_long_circuit(tmp_path):
 
 
 @pytest.mark.notebook
-def test_quick_pipeline_on_the_heater_only_unit(tmp_path):
+class TestQuickPipelineOnTheHeaterOnlyUnit:
+    def test_it(self, tmp_path):
+        quick_pipeline_on_the_heater_only_unit(tmp_path)
+
+
+def quick_pipeline_on_the_heater_only_unit(tmp_path):
     """The whole study on a unit without cooling valve: the PI of notebook 01 never asks for cooling, so
     u_cool is zero in the data; notebook 02 holds b_c = 0, the NNARX records u_cool as absent, and no
     controller of notebook 05 cools (every run of its table, through the fault study of notebook 06)."""
@@ -55,7 +70,10 @@ def test_quick_pipeline_on_the_heater_only_unit(tmp_path):
     nn = json.loads((tmp_path / "models" / "nnarx.json").read_text())
     assert nn["scaling"]["absent_inputs"] == ["u_cool"]
     table = pd.read_csv(tmp_path / "results" / "table1.csv")
-    assert (table.variant == "heater_only").all() and len(table) == 4
+    assert (table.variant == "heater_only").all()
+    deployed = LinearModel.load(tmp_path / "models" / "linear_deployed.json")
+    expected = [c for c in ex.ALL_CONTROLLERS if c != ex.LINEAR_ALS_OF or detectable(deployed)]
+    assert list(table.controller) == expected  # the linear offset-free row needs a detectable disturbance
     faults = pd.read_csv(tmp_path / "results" / "faults.csv")
     assert faults.completed.all()
     nb05 = json.loads((tmp_path / "build" / "05_experiments.ipynb").read_text())

@@ -61,6 +61,7 @@ def test_qp_plan_equals_the_hand_built_qp(solver):
         np.testing.assert_allclose(sol.u_plan.ravel(), np.array(ref["x"]).ravel(), atol=1e-6)
 
 
+@pytest.mark.slow
 def test_closed_loop_costs_match_ipopt():
     """The closed loop of benchmarks/bench_mpc.py (40 minutes, six steps of 6-22 K): tracking and energy over
     t >= 600 s within 0.1 % of IPOPT's (the issue's criterion; measured 0.03 % and 0.04 %).

@@ -134,6 +134,7 @@ MATRIX = [(k, c) for k in KINDS for c in experiments.CONTROLLERS]
 
 @pytest.mark.parametrize(("kind", "name"), MATRIX,
                          ids=[f"{k}-{c.replace(' ', '_').replace(',', '')}" for k, c in MATRIX])
+@pytest.mark.slow
 def test_fault_matrix(models, kind, name):
     sc = UNREACHABLE if kind == "reference_unreachable" else DEFAULT
     fault = Fault(kind, *sc.fault_s)  # the kind's default magnitude (150 degC for the reference)
