@@ -5,8 +5,8 @@ The server runs free (not in lockstep) at 30 simulated seconds per wall second i
 1 Hz of the wall clock each, spread over the second, from a second process (at a lower CPU priority: on a
 site they are other computers); the study's PI controls from this one at 30 ticks per wall second. No value
 may be stale, no reader may see an error, every reader reads about once a second, and the controlling client
-misses no tick on a machine without other work (load below 1.5 when the test starts; with more, 10 % may
-be late: the comment at the assertion says why). 10 simulated minutes take 20 s.
+is late for at most 10 % of its ticks (the comment at the assertion says why this is a bound and not zero;
+the missed ticks themselves are measured by ``benchmarks/bench_live.py``). 10 simulated minutes take 20 s.
 
 Readers at 1 Hz of *unit* time would be 400 reads per wall second here, 20 times a real site's load: measured
 on the 2 shared cores this was written on, the pure-Python server then answered reads in 1 ms (p50) but the
@@ -123,14 +123,14 @@ def test_twenty_readers_do_not_disturb_the_controlling_client(pki, tmp_path):
                 hmi.kill()
                 hmi.join(10)
     assert hmi.exitcode == 0 and proc.proc.returncode is not None  # no process left
-    # The controlling client. On a machine without other work no tick is missed (measured: 0 of 600 at load
-    # 1.4, and this test then demands 0). With other work on the same two cores (`make test` runs two test
-    # processes) the client's own process waits for a core past a 33 ms tick now and then (measured: 3-9 of
-    # 600 at load 3, 41 at load 4.7), which no server can prevent; then at most 10 % may be late. What 20
-    # readers would spoil if the server could not keep up, and what load does not: the median time the
-    # server takes to answer the client's read and write (< a quarter of a tick) and the readers' (< a tick).
+    # The controlling client. Whether a 33 ms tick is missed depends on the machine's other work, not on the
+    # server: the client's own process waits for a core now and then (measured: 0 of 600 at load 1.4, 1 in a
+    # fresh-clone run of make test, 3-9 at load 3, 41 at load 4.7), and the load average cannot tell in
+    # advance (a zero demanded below load 1.5 failed once in CI). So the test bounds it at 10 % and checks
+    # what 20 readers would spoil if the server could not keep up: the median time the server takes to
+    # answer the client's read and write (< a quarter of a tick) and the readers' (< a tick).
     load = load_at_start
-    allowed = 0 if load < 1.5 else int(0.1 * DURATION)
+    allowed = int(0.1 * DURATION)
     late = [e for e in log.event if "live" in e][:5]
     assert live.stats["missed"] <= allowed, (load, live.stats, late)
     assert np.median([io_s for _, _, io_s, _ in live.timings]) < 0.25 / SPEED
